@@ -1,0 +1,1 @@
+"""drivers: device interfaces and the real drivers behind them."""

@@ -1,0 +1,1 @@
+"""plans: robot model, collision world, motion planning and inspection primitives."""

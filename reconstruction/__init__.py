@@ -1,0 +1,1 @@
+"""reconstruction: calibration, masking, datasets, Gaussian splats, segmentation, the twin."""

@@ -1,0 +1,1 @@
+"""sim: the simulated station — plants with ground truth, renderer, mechanics, device twins."""

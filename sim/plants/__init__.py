@@ -1,0 +1,1 @@
+"""Procedural potted plants with ground truth, and the eight presets of the paper."""

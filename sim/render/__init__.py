@@ -1,0 +1,1 @@
+"""Ray-cast rendering of the simulated station for OpenCV pinhole cameras."""

@@ -1,0 +1,1 @@
+"""station: the controller — state machine, recipes, journal, CLI and operator console."""
