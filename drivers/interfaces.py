@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import abc
 import enum
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -179,6 +180,24 @@ class Device(abc.ABC):
     def __init__(self, name: str):
         self.name = name
         self._connected = False
+        self._interlocks: list[Callable[[], str | None]] = []
+
+    def add_interlock(self, check: Callable[[], str | None]) -> None:
+        """Register a guard consulted before any motion command leaves the driver.
+
+        ``check`` returns None when motion is permitted, else the reason it is not; a
+        refused command raises :class:`SafetyViolation` and nothing moves.
+        """
+        self._interlocks.append(check)
+
+    def clear_interlocks(self) -> None:
+        self._interlocks.clear()
+
+    def _check_interlocks(self, command: str) -> None:
+        for check in self._interlocks:
+            reason = check()
+            if reason:
+                raise SafetyViolation(self.name, f"{command} refused by interlock: {reason}")
 
     def connect(self) -> None:
         self._open()

@@ -1,3 +1,41 @@
-"""`botanybot` command line (placeholder until the CLI is wired)."""
-def main(argv=None):
-    raise SystemExit("botanybot: CLI not built yet")
+"""`botanybot`: the station's command line."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from station.station_file import load_station_file
+from station.yaml_source import ConfigError
+
+
+def _station_cfg(path):
+    return load_station_file(path).data
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from sim.cli import add_bench_render, add_sim_commands  # the simulator's own tools
+
+    parser = argparse.ArgumentParser(prog="botanybot", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    add_sim_commands(sub, _station_cfg)
+    bench = sub.add_parser("bench", help="benchmarks: print figures and write JSON")
+    benchsub = bench.add_subparsers(dest="bench_command", required=True)
+    add_bench_render(benchsub, _station_cfg)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (ConfigError, ValueError, FileNotFoundError) as e:
+        print(f"botanybot: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("botanybot: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
