@@ -26,13 +26,19 @@ CONTROLLER_JOINT_NAMES: tuple[str, ...] = (
 )
 """The URDF joint that each controller axis drives, in controller order."""
 
-AXIS_OF_JOINT: dict[str, str] = dict(zip(CONTROLLER_JOINT_NAMES, CONTROLLER_AXIS_NAMES))
+AXIS_OF_JOINT: dict[str, str] = dict(
+    zip(CONTROLLER_JOINT_NAMES, CONTROLLER_AXIS_NAMES, strict=True)
+)
 """URDF joint name → controller axis name (``joint_7_r`` → ``eax_a``)."""
 
-URDF_INDEX_OF_AXIS: tuple[int, ...] = tuple(URDF_JOINT_NAMES.index(j) for j in CONTROLLER_JOINT_NAMES)
+URDF_INDEX_OF_AXIS: tuple[int, ...] = tuple(
+    URDF_JOINT_NAMES.index(j) for j in CONTROLLER_JOINT_NAMES
+)
 """``controller[i] = urdf[URDF_INDEX_OF_AXIS[i]]`` — (0, 1, 3, 4, 5, 6, 2)."""
 
-AXIS_INDEX_OF_URDF: tuple[int, ...] = tuple(CONTROLLER_JOINT_NAMES.index(j) for j in URDF_JOINT_NAMES)
+AXIS_INDEX_OF_URDF: tuple[int, ...] = tuple(
+    CONTROLLER_JOINT_NAMES.index(j) for j in URDF_JOINT_NAMES
+)
 """``urdf[j] = controller[AXIS_INDEX_OF_URDF[j]]`` — (0, 1, 6, 2, 3, 4, 5)."""
 
 RAPID_UNUSED_EXTAX = 9e9
@@ -70,7 +76,10 @@ def controller_deg_to_urdf_rad(q_deg) -> np.ndarray:
 
 
 def rapid_jointtarget(q) -> str:
-    """A RAPID ``jointtarget`` literal for URDF-order radians: ``[[rax_1..rax_6],[eax_a,9E9,…]]``."""
+    """A RAPID ``jointtarget`` literal (degrees) for URDF-order radians.
+
+    ``[[rax_1, …, rax_6], [eax_a, 9E+09, …]]``: the unused external axes carry 9E+09.
+    """
     deg = urdf_rad_to_controller_deg(q)
     if deg.ndim != 1:
         raise ValueError("rapid_jointtarget takes one configuration")

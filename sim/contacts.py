@@ -32,15 +32,21 @@ class PointCloudObstacle:
     radius: float = 0.0
     center: np.ndarray = field(init=False, repr=False)
     bound: float = field(init=False, repr=False)
+    lo: np.ndarray = field(init=False, repr=False)
+    hi: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self):
         self.points = np.ascontiguousarray(np.asarray(self.points, dtype=np.float64).reshape(-1, 3))
-        if len(self.points) == 0:
-            self.center, self.bound = np.zeros(3), -np.inf  # never touched
+        if len(self.points) == 0:  # never touched
+            self.center, self.bound = np.zeros(3), -np.inf
+            self.lo, self.hi = np.full(3, np.inf), np.full(3, -np.inf)
             return
         lo, hi = self.points.min(axis=0), self.points.max(axis=0)
         self.center = (lo + hi) / 2
-        self.bound = float(np.sqrt(((self.points - self.center) ** 2).sum(axis=1).max())) + self.radius
+        self._sq = np.einsum("ij,ij->i", self.points, self.points)
+        r2 = self._sq - 2 * self.points @ self.center + self.center @ self.center
+        self.bound = float(np.sqrt(max(r2.max(), 0.0))) + self.radius
+        self.lo, self.hi = lo - self.radius, hi + self.radius
 
 
 @dataclass
@@ -61,6 +67,8 @@ class CylinderObstacle:
         cx, cy = (float(v) for v in self.center_xy)
         self.center = np.array([cx, cy, (self.z_min + self.z_max) / 2])
         self.bound = float(np.hypot(self.radius, (self.z_max - self.z_min) / 2))
+        self.lo = np.array([cx - self.radius, cy - self.radius, self.z_min])
+        self.hi = np.array([cx + self.radius, cy + self.radius, self.z_max])
 
     def sdf(self, p: np.ndarray) -> np.ndarray:
         """Signed distance of points (..., 3) to the cylinder."""
@@ -172,6 +180,23 @@ def _min_on_segments(sdf, p0: np.ndarray, p1: np.ndarray, iters: int = 20):
     return v[rows, j], pts[rows, j]
 
 
+def _cloud_nearest(ob: PointCloudObstacle, p0: np.ndarray, p1: np.ndarray):
+    """For K segments: index of the cloud's nearest point to each, and its distance.
+
+    Written as N×K matrix products (no N×K×3 temporaries), which is what keeps a 2k-point
+    leaf against every link under a millisecond.
+    """
+    P = ob.points
+    d = p1 - p0
+    L2 = np.einsum("kj,kj->k", d, d)
+    wd = P @ d.T - np.einsum("kj,kj->k", p0, d)  # (N,K): (P - p0)·d
+    t = np.clip(wd / np.where(L2 > 0, L2, 1.0), 0.0, 1.0)
+    w2 = ob._sq[:, None] - 2 * (P @ p0.T) + np.einsum("kj,kj->k", p0, p0)  # |P - p0|²
+    dist2 = w2 - 2 * t * wd + t * t * L2
+    j = np.argmin(dist2, axis=0)
+    return j, np.sqrt(np.maximum(dist2[j, np.arange(len(p0))], 0.0))
+
+
 def capsule_solid_distance(p0, p1, radius: float, solid: CylinderObstacle | BoxObstacle):
     """Signed distance from a capsule to a cylinder or box, and the solid's nearest point."""
     p0 = np.asarray(p0, dtype=np.float64).reshape(1, 3)
@@ -203,24 +228,22 @@ def capsule_contacts(capsules: list[Capsule], obstacles: list[Obstacle]) -> list
         if dist < 0 and (key not in best or -dist > best[key].depth):
             best[key] = Contact(names[i], obj, float(-dist), tuple(float(x) for x in point))
 
+    cap_lo = np.minimum(p0, p1) - rad[:, None]
+    cap_hi = np.maximum(p0, p1) + rad[:, None]
     for ob in obstacles:
-        near = _segments_to_centers(p0, p1, ob.center) - rad - ob.bound < 0
+        # early-outs: bounding boxes must overlap and the bounding sphere must be in reach
+        near = np.all((cap_lo <= ob.hi) & (cap_hi >= ob.lo), axis=1)
         idx = np.flatnonzero(near)
         if len(idx) == 0:
             continue
+        idx = idx[_segments_to_centers(p0[idx], p1[idx], ob.center) - rad[idx] - ob.bound < 0]
+        if len(idx) == 0:
+            continue
         if isinstance(ob, PointCloudObstacle):
-            pts = ob.points
-            d = p1[idx] - p0[idx]  # (K,3)
-            w = pts[None, :, :] - p0[idx][:, None, :]  # (K,N,3)
-            L2 = np.einsum("kj,kj->k", d, d)
-            t = np.einsum("knj,kj->kn", w, d) / np.where(L2 > 0, L2, 1.0)[:, None]
-            np.clip(t, 0.0, 1.0, out=t)
-            w -= t[:, :, None] * d[:, None, :]
-            dist2 = np.einsum("knj,knj->kn", w, w)
-            j = np.argmin(dist2, axis=1)
-            dmin = np.sqrt(dist2[np.arange(len(idx)), j]) - rad[idx] - ob.radius
+            j, dmin = _cloud_nearest(ob, p0[idx], p1[idx])
+            dmin = dmin - rad[idx] - ob.radius
             for k, i in enumerate(idx):
-                add(int(i), ob.name, float(dmin[k]), pts[j[k]])
+                add(int(i), ob.name, float(dmin[k]), ob.points[j[k]])
         else:
             v, pts = _min_on_segments(ob.sdf, p0[idx], p1[idx])
             for k, i in enumerate(idx):

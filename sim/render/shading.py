@@ -49,15 +49,17 @@ class Lighting:
 
 @dataclass(frozen=True)
 class SensorNoise:
-    """Sensor noise on the encoded image (σ² = read² + shot²·y, y ∈ [0, 1]) and vignetting.
+    """Sensor noise on the encoded image (σ² = read_noise² + shot_noise²·y, y ∈ [0, 1]).
 
     Noise is added after the tone curve, like the residual noise in a camera's processed
-    output; ``vignetting`` darkens the corners by that fraction (radial, quadratic).
+    output; ``vignetting`` darkens the corners by that fraction (radial, quadratic); ``blur``
+    is the lens's Gaussian point spread σ in pixels (0: the ray caster's hard 1-spp edges).
     """
 
-    read: float = 1.5 / 255
-    shot: float = 0.01
+    read_noise: float = 1.5 / 255
+    shot_noise: float = 0.01
     vignetting: float = 0.0
+    blur: float = 0.0
 
 
 def _unit(v) -> np.ndarray:
@@ -116,13 +118,15 @@ def expose(linear: np.ndarray, intrinsics, exposure: float, noise: SensorNoise |
            rng: np.random.Generator | None) -> np.ndarray:
     """Linear radiance (H, W, 3) → uint8 sRGB image: exposure, vignetting, tone curve, noise."""
     img = linear * np.float32(exposure)
+    if noise is not None and noise.blur > 0:
+        img = cv2.GaussianBlur(img, (0, 0), float(noise.blur), borderType=cv2.BORDER_REPLICATE)
     if noise is not None and noise.vignetting:
         img *= _vignette(img.shape[1], img.shape[0], float(intrinsics.cx), float(intrinsics.cy),
                          float(noise.vignetting))
     y = srgb_encode(img)
-    if noise is not None and (noise.read or noise.shot):
+    if noise is not None and (noise.read_noise or noise.shot_noise):
         rng = rng if rng is not None else np.random.default_rng()
-        sigma = np.sqrt(np.float32(noise.read) ** 2 + np.float32(noise.shot) ** 2 * y)
+        sigma = np.sqrt(np.float32(noise.read_noise) ** 2 + np.float32(noise.shot_noise) ** 2 * y)
         y += sigma * rng.standard_normal(y.shape, dtype=np.float32)
     return np.clip(y * 255.0 + 0.5, 0, 255).astype(np.uint8)
 
@@ -147,6 +151,7 @@ def _noise_tile() -> tuple[np.ndarray, np.ndarray]:
     return tile, np.sort(tile.ravel())
 
 
+@functools.lru_cache(maxsize=4096)
 def _seed_offset(seed: int, salt: int) -> tuple[float, float]:
     h = np.random.default_rng([abs(int(seed)), salt]).uniform(0, _NT, 2)
     return float(h[0]), float(h[1])
@@ -161,7 +166,7 @@ def value_noise(uv: np.ndarray, feature: float, seed: int, salt: int = 0) -> np.
     y = uv[:, 1] * s + np.float32(oy)
     x0, y0 = np.floor(x), np.floor(y)
     fx, fy = x - x0, y - y0
-    ix, iy = x0.astype(np.int64) & (_NT - 1), y0.astype(np.int64) & (_NT - 1)
+    ix, iy = x0.astype(np.int32) & (_NT - 1), y0.astype(np.int32) & (_NT - 1)
     ix1, iy1 = (ix + 1) & (_NT - 1), (iy + 1) & (_NT - 1)
     r0, r1 = iy * _NT, iy1 * _NT
     a = tile[r0 + ix] + fx * (tile[r0 + ix1] - tile[r0 + ix])
@@ -177,8 +182,8 @@ def noise_quantile(q: float) -> float:
 
 def hash01(i: np.ndarray, seed: int = 0) -> np.ndarray:
     """A uniform [0, 1) hash of integers (per-triangle jitter where a mesh has no uv)."""
-    x = (np.asarray(i, dtype=np.uint64) + np.uint64((int(seed) * 0x9E3779B1 + 1) & 0xFFFFFFFFFFFFFFFF)) * np.uint64(
-        0xBF58476D1CE4E5B9)
+    salt = np.uint64((int(seed) * 0x9E3779B1 + 1) & 0xFFFFFFFFFFFFFFFF)
+    x = (np.asarray(i, dtype=np.uint64) + salt) * np.uint64(0xBF58476D1CE4E5B9)
     x ^= x >> np.uint64(31)
     x *= np.uint64(0x94D049BB133111EB)
     x ^= x >> np.uint64(29)
@@ -223,8 +228,8 @@ def shade_leaf(m: Material, uv: np.ndarray, front: np.ndarray, footprint: np.nda
     if m.variegation > 0:
         var = _c(m.variegation_color) if m.variegation_color is not None else _c((0.72, 0.7, 0.32))
         th = noise_quantile(1.0 - m.variegation)
-        low = value_noise(uv, 0.012, m.pattern_seed, 7) + 0.35 * value_noise(uv, 0.004,
-                                                                             m.pattern_seed, 8)
+        low = (value_noise(uv, 0.012, m.pattern_seed, 7)
+               + 0.35 * value_noise(uv, 0.004, m.pattern_seed, 8)) * np.float32(1 / 1.06)
         mix = np.clip((low - th) * 2.5 + 0.5, 0.0, 1.0)[:, None]
         col = col + mix * (var - col)
     vein = _c(m.vein_color) if m.vein_color is not None else None
