@@ -25,7 +25,7 @@ scan:
       baseline: 0.120              # m, from the ZED 2 facts
       left:  {fx: 266.2, fy: 266.2, cx: 321.1, cy: 178.6, dist: [-0.043, 0.018, 0.0002, -0.0003, -0.004]}
       right: {fx: 266.0, fy: 266.0, cx: 318.4, cy: 181.2, dist: [-0.041, 0.017, -0.0001, 0.0002, -0.004]}
-      mount: {left_eye: [0.0, -0.56, 0.20], look_at: [0.0, 0.0, 0.17], baseline_up: true}
+      mount: {left_eye: [0.0, -0.44, 0.21], look_at: [0.0, 0.0, 0.16], baseline_up: true}
     - name: zed-upper
       driver: sim
       serial: 28846355
@@ -33,7 +33,7 @@ scan:
       baseline: 0.120
       left:  {fx: 266.5, fy: 266.5, cx: 319.2, cy: 180.9, dist: [-0.044, 0.019, 0.0001, 0.0001, -0.005]}
       right: {fx: 266.3, fy: 266.3, cx: 320.7, cy: 179.5, dist: [-0.042, 0.018, 0.0003, -0.0002, -0.004]}
-      mount: {left_eye: [0.0, -0.46, 0.47], look_at: [0.0, 0.0, 0.17], baseline_up: true}
+      mount: {left_eye: [0.0, -0.37, 0.45], look_at: [0.0, 0.0, 0.16], baseline_up: true}
   exposure: 0.010                  # s
 
 inspection:

@@ -34,7 +34,7 @@ def marker_visibility(spec, index: int, T_world_parent: np.ndarray, camera: Pinh
     """Is turntable marker ``index`` fully in view, big enough, facing and unoccluded?"""
     corners = marker_corners_world(spec, T_world_parent)
     centre = corners.mean(axis=0)
-    normal = np.cross(corners[1] - corners[0], corners[3] - corners[0])
+    normal = np.cross(corners[3] - corners[0], corners[1] - corners[0])  # TL→BL × TL→TR = +z
     normal /= np.linalg.norm(normal)
     to_cam = camera.T_world_cam[:3, 3] - centre
     facing = float(normal @ to_cam / np.linalg.norm(to_cam))

@@ -15,7 +15,7 @@ from sim import ids
 from sim.clock import SimClock
 from sim.plants.model import Plant
 from sim.render.camera import PinholeCamera
-from sim.render.markers import marker_part
+from sim.render.markers import marker_scene_part
 from sim.render.props import lightbox_parts, place_parts, turntable_parts
 from sim.render.scene import RayScene, RenderResult, SensorNoise
 
@@ -115,7 +115,7 @@ class SimWorld:
             T_wp = T_wt @ self.T_turntable_plant
             parts += [(c.mesh.transformed(T_wp), c.id, c.material) for c in self.plant_components()]
             if self.plant.marker is not None:
-                parts.append(marker_part(self.plant.marker, T_wp, ids.POT_MARKER))
+                parts.append(marker_scene_part(self.plant.marker, T_wp, ids.POT_MARKER))
         return parts
 
     def scene(self, site: str) -> RayScene:

@@ -1,7 +1,10 @@
 """One leaf as a hinged rigid body, and the ring tool as contact points.
 
-Why a height field: a blade is nearly single-valued in its hinge-centred cylindrical coordinates,
-so "which side of the blade is this point on" is one grid lookup, cheap enough for 250 Hz.
+Why a height field along the blade's own normal: blades are close to single-valued seen along
+their mean normal (the generated presets are to well under a millimetre), while in the hinge's
+cylindrical coordinates a blade that hangs from a long petiole folds over itself by centimetres.
+Piecewise tangent planes per grid cell make "how far is this point above the blade, and how fast
+does that change as the leaf turns" one lookup, cheap enough for 250 Hz.
 """
 
 from __future__ import annotations
@@ -16,11 +19,6 @@ from sim.plants.model import LeafTruth, Mesh
 INF = math.inf
 
 
-def wrap(x):
-    """Angles to [-π, π)."""
-    return (x + np.pi) % (2 * np.pi) - np.pi
-
-
 def _shift(a: np.ndarray, di: int, dj: int) -> np.ndarray:
     """``a[i + di, j + dj]`` on the first two axes, zero outside."""
     out = np.zeros_like(a)
@@ -33,63 +31,64 @@ def _shift(a: np.ndarray, di: int, dj: int) -> np.ndarray:
 _NBRS = ((1, 0), (-1, 0), (0, 1), (0, -1))
 
 
+def _unit(v, fallback):
+    n = np.linalg.norm(v)
+    return v / n if n > 1e-12 else np.asarray(fallback, float)
+
+
 class LeafBody:
-    """One leaf's rigid body: hinge frame, blade height field θ_b(s, r), pusher samples."""
+    """One leaf's rigid body: hinge, blade frame (u base→tip, v across, w top normal), grid."""
 
     def __init__(self, truth: LeafTruth, blade: Mesh, prm: MechanicsParams):
         self.truth = truth
         self.p = np.asarray(truth.attachment, float)
-        a = np.asarray(truth.hinge_axis, float)
-        a = a / np.linalg.norm(a)
-        w = blade.area_weighted_centroid() - self.p
-        er = w - a * (w @ a)
-        if np.linalg.norm(er) < 1e-9:
-            er = np.cross(a, [1.0, 0, 0] if abs(a[0]) < 0.9 else [0, 1.0, 0])
-        er = er / np.linalg.norm(er)
-        self.a, self.er, self.eu = a, er, np.cross(a, er)
-        self.B = np.stack([a, er, self.eu], axis=1)
-        V = blade.vertices
+        self.a = a = _unit(np.asarray(truth.hinge_axis, float), [0, 0, 1.0])
+        K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+        self._K, self._K2 = K, K @ K
+        V, t = blade.vertices, blade.triangles()
+        fn = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+        w = _unit(fn.sum(0), truth.normal)
+        u = np.asarray(truth.principal_axis, float)
+        u = _unit(u - w * (u @ w), np.cross(a, w))
+        self.F = np.stack([u, np.cross(w, u), w], axis=1)  # blade frame axes, plant frame
+        self.o = blade.area_weighted_centroid()
+        self.qp, self.qa = (self.p - self.o) @ self.F, a @ self.F  # hinge in the blade frame
         lo, hi = V.min(0), V.max(0)
         self.c0 = 0.5 * (lo + hi)
         self.rho = float(np.linalg.norm(V - self.c0, axis=1).max())
-        self._grid(blade, prm)
+        self._grid(blade, fn, prm)
         idx = [int(np.argmax(np.linalg.norm(V - self.p, axis=1)))]  # farthest-point sampling
         dist = np.linalg.norm(V - V[idx[0]], axis=1)
         for _ in range(min(len(V), prm.leaf_samples) - 1):
             idx.append(int(np.argmax(dist)))
             dist = np.minimum(dist, np.linalg.norm(V - V[idx[-1]], axis=1))
-        self.ps, self.pr, self.pth = self.cyl(V[idx])
+        self.samples = V[idx] - self.p
 
-    def cyl(self, X):
-        q = (X - self.p) @ self.B
-        return q[:, 0], np.hypot(q[:, 1], q[:, 2]), np.arctan2(q[:, 2], q[:, 1])
-
-    def _grid(self, mesh: Mesh, prm: MechanicsParams):
-        s, r, th = self.cyl(mesh.vertices)
-        h = max(max(np.ptp(s), np.ptp(r)) / prm.grid_cells, 5e-4)
-        self.h, self.s0, self.r0 = h, s.min() - h, r.min() - h
-        self.ns = int(np.ceil((s.max() - self.s0) / h)) + 2
-        self.nr = int(np.ceil((r.max() - self.r0) / h)) + 2
-        tri = np.stack([s, r, th], 1)[mesh.faces]
+    def _grid(self, mesh: Mesh, fn: np.ndarray, prm: MechanicsParams):
+        q = (mesh.vertices - self.o) @ self.F
+        ext = np.ptp(q[:, :2], axis=0)
+        h = max(float(ext.max()) / prm.grid_cells, 5e-4)
+        self.h, self.u0, self.v0 = h, q[:, 0].min() - h, q[:, 1].min() - h
+        self.nu = int(np.ceil((q[:, 0].max() - self.u0) / h)) + 2
+        self.nv = int(np.ceil((q[:, 1].max() - self.v0) / h)) + 2
+        tri = q[mesh.faces]
         e = np.linalg.norm(tri[:, [1, 2, 0], :2] - tri[:, :, :2], axis=2).max(1)
         n = int(np.clip(np.ceil(np.percentile(e, 95) / (0.5 * h)), 1, 10)) if len(e) else 1
         W = np.array([(i, j, n - i - j) for i in range(n + 1) for j in range(n + 1 - i)]) / n
         smp = np.einsum("kv,fvc->fkc", W, tri).reshape(-1, 3)
-        t3 = mesh.triangles()
-        fn = np.cross(t3[:, 1] - t3[:, 0], t3[:, 2] - t3[:, 0])
-        fn = np.repeat(fn / np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-18),
+        fq = fn @ self.F
+        fq = np.repeat(fq / np.maximum(np.linalg.norm(fq, axis=1, keepdims=True), 1e-18),
                        len(W), axis=0)
-        ii = np.clip(((smp[:, 0] - self.s0) / h).astype(int), 0, self.ns - 1)
-        jj = np.clip(((smp[:, 1] - self.r0) / h).astype(int), 0, self.nr - 1)
-        cell, m = ii * self.nr + jj, self.ns * self.nr
+        ii = np.clip(((smp[:, 0] - self.u0) / h).astype(int), 0, self.nu - 1)
+        jj = np.clip(((smp[:, 1] - self.v0) / h).astype(int), 0, self.nv - 1)
+        cell, m = ii * self.nv + jj, self.nu * self.nv
         cnt = np.bincount(cell, minlength=m)
-        acc = np.stack([np.bincount(cell, smp[:, 2], m)] +
-                       [np.bincount(cell, fn[:, c], m) for c in range(3)], 1)
-        shape = (self.ns, self.nr)
+        acc = np.stack([np.bincount(cell, c, m) for c in np.c_[smp, fq].T], 1)
+        shape = (self.nu, self.nv)
         filled = (cnt > 0).reshape(shape)
-        val = (acc / np.maximum(cnt, 1)[:, None]).reshape(shape + (4,))
+        val = (acc / np.maximum(cnt, 1)[:, None]).reshape(shape + (6,))
         valid = filled | (sum(_shift(filled, *d) for d in _NBRS) >= 3)  # close pin holes
-        while not filled.all():  # extend by the nearest values, for points outside the blade
+        while not filled.all():  # extend by the nearest planes, for points beside the blade
             num = sum(_shift(filled, *d).astype(int) for d in _NBRS)
             new = ~filled & (num > 0)
             if not new.any():
@@ -97,49 +96,63 @@ class LeafBody:
             tot = sum(_shift(val * filled[..., None], *d) for d in _NBRS)
             val[new] = tot[new] / num[new][:, None]
             filled |= new
-        # the blade's outline: its tip (largest r) per s column and its sides (s) per r row
-        self.r_tip = np.full(self.ns, -INF)
-        np.maximum.at(self.r_tip, ii, smp[:, 1])
-        self.s_lo, self.s_hi = np.full(self.nr, INF), np.full(self.nr, -INF)
-        np.minimum.at(self.s_lo, jj, smp[:, 0])
-        np.maximum.at(self.s_hi, jj, smp[:, 0])
+        # the outline: the tip (largest u) per v column and the sides (v) per u row
+        self.u_tip = np.full(self.nv, -INF)
+        np.maximum.at(self.u_tip, jj, smp[:, 0])
+        self.v_lo, self.v_hi = np.full(self.nu, INF), np.full(self.nu, -INF)
+        np.minimum.at(self.v_lo, ii, smp[:, 1])
+        np.maximum.at(self.v_hi, ii, smp[:, 1])
         self.margin = prm.edge_margin
-        nrm = val[..., 1:].reshape(-1, 3)
-        self.valid = valid.ravel()
-        self.theta = val[..., 0].ravel()
-        self.normal = nrm / np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-18)
-
-    def lookup(self, s, r):
-        """Footprint flag, rest blade angle θ_b and cell index at hinge coordinates (s, r)."""
-        i = np.floor((s - self.s0) / self.h).astype(int)
-        j = np.floor((r - self.r0) / self.h).astype(int)
-        inside = (i >= 0) & (i < self.ns) & (j >= 0) & (j < self.nr)
-        # off the grid: the nearest border cell, so the height field extends beyond the blade
-        cell = np.minimum(np.maximum(i, 0), self.ns - 1) * self.nr \
-            + np.minimum(np.maximum(j, 0), self.nr - 1)
-        return inside & self.valid[cell], self.theta[cell], cell
-
-    def at_edge(self, s: float, r: float, cell: int) -> bool:
-        """Whether (s, r) is within the edge margin of the tip or a side (not of the base)."""
-        i, j, m = cell // self.nr, cell % self.nr, self.margin
-        return bool(r > self.r_tip[i] - m or s < self.s_lo[j] + m or s > self.s_hi[j] - m)
-
-    def points(self, d: float) -> np.ndarray:
-        """The pusher samples with the leaf deflected by ``d``."""
-        ang = self.pth + d
-        q = np.stack([self.ps, self.pr * np.cos(ang), self.pr * np.sin(ang)], 1)
-        return q @ self.B.T + self.p
+        val = val.reshape(-1, 6)
+        self.valid, self.mean = valid.ravel(), val[:, :3]
+        self.normal = val[:, 3:] / np.maximum(np.linalg.norm(val[:, 3:], axis=1, keepdims=True),
+                                               1e-18)
 
     def rotation(self, d: float) -> np.ndarray:
-        a = self.a
-        K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-        return np.eye(3) + math.sin(d) * K + (1 - math.cos(d)) * (K @ K)
+        return np.eye(3) + math.sin(d) * self._K + (1 - math.cos(d)) * self._K2
 
     def transform(self, d: float) -> np.ndarray:
         T = np.eye(4)
         T[:3, :3] = R = self.rotation(d)
         T[:3, 3] = self.p - R @ self.p
         return T
+
+    def probe(self, X: np.ndarray, d: float):
+        """Plant-frame points against the blade turned by ``d``.
+
+        Returns the footprint flag, grid cell, signed distance ``g`` above the blade's local
+        tangent plane (+ = top side), ``dg/dδ`` (how it changes as the leaf turns) and the
+        point's distance from the hinge axis (its lever).
+        """
+        q = (X - self.p) @ (self.rotation(d) @ self.F) + self.qp  # the point, leaf turned back
+        i = np.floor((q[:, 0] - self.u0) / self.h).astype(int)
+        j = np.floor((q[:, 1] - self.v0) / self.h).astype(int)
+        inside = (i >= 0) & (i < self.nu) & (j >= 0) & (j < self.nv)
+        cell = np.minimum(np.maximum(i, 0), self.nu - 1) * self.nv \
+            + np.minimum(np.maximum(j, 0), self.nv - 1)
+        n = self.normal[cell]
+        g = ((q - self.mean[cell]) * n).sum(1)
+        t = np.cross(q - self.qp, self.qa)  # dq/dδ: the point's motion relative to the blade
+        return inside & self.valid[cell], cell, g, (t * n).sum(1), np.linalg.norm(t, axis=1)
+
+    def at_edge(self, X: np.ndarray, d: float):
+        """Which points lie within the edge margin of the tip or a side (not of the base), and
+        their across-blade coordinate v (which side of the midline they are on)."""
+        q = (X - self.p) @ (self.rotation(d) @ self.F) + self.qp
+        i = np.clip(np.floor((q[:, 0] - self.u0) / self.h).astype(int), 0, self.nu - 1)
+        j = np.clip(np.floor((q[:, 1] - self.v0) / self.h).astype(int), 0, self.nv - 1)
+        m = self.margin
+        edge = (q[:, 0] > self.u_tip[j] - m) | (q[:, 1] < self.v_lo[i] + m) \
+            | (q[:, 1] > self.v_hi[i] - m)
+        return edge, q[:, 1]
+
+    def normal_at(self, cell: int, d: float) -> np.ndarray:
+        """The blade's top normal at ``cell``, plant frame, leaf turned by ``d``."""
+        return self.rotation(d) @ (self.F @ self.normal[cell])
+
+    def points(self, d: float) -> np.ndarray:
+        """The pusher samples with the leaf turned by ``d``."""
+        return self.samples @ self.rotation(d).T + self.p
 
 
 def tool_samples(prm: MechanicsParams):

@@ -12,36 +12,52 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim.mechanics.body import LeafBody, tool_samples, wrap
+from sim.mechanics.body import LeafBody, tool_samples
 from sim.mechanics.types import MechanicsEvent, MechanicsParams, MechanicsState
 from sim.plants.model import Component, Plant
 
 _EPS = 1e-9
 _INF = math.inf
+_RELINEARIZE = math.radians(1.0)  # re-probe the tool when a leaf turns further than this
 
 
 @dataclass
 class _ToolHit:
-    """The tool's bounds on one leaf this step, and what is needed to report the contact."""
+    """The tool's bounds on one leaf, linearised about the deflection ``ref``."""
 
+    ref: float
     lower: float
     upper: float
     i_lo: int
     i_up: int
-    dth: np.ndarray  # tool points' angle above the rest blade, rad
-    s: np.ndarray
-    r: np.ndarray
     cell: np.ndarray
+    g: np.ndarray  # distance of each tool point above the blade at ``ref``
+    gd: np.ndarray  # its rate with δ
+    lever: np.ndarray
 
     def binding(self, d: float) -> int:
         """The tool point that sets the deflection ``d``."""
         return self.i_lo if abs(d - self.lower) <= abs(d - self.upper) else self.i_up
 
 
-def _assign_sides(sides, new, dth_prev, gap):
+def _bounds(sides, g, gd, lever, rad, ref, min_cos):
+    """δ bounds keeping every sided point ``rad`` clear on its side (linear in δ about ref).
+
+    A point whose motion relative to the blade is nearly tangential (|dg/dδ| < min_cos·lever)
+    cannot be pushed away by turning the leaf: it slides along it and sets no bound.
+    """
+    need = np.where(sides < 0, -rad - g, rad - g)
+    push = (sides != 0) & (np.abs(gd) > min_cos * lever)
+    step = np.where(push, need / np.where(push, gd, 1.0), 0.0)
+    lo = np.where(push & (sides * gd > 0), ref + step, -_INF)
+    up = np.where(push & (sides * gd < 0), ref + step, _INF)
+    return lo, up
+
+
+def _assign_sides(sides, new, g_prev, g):
     """Give newly near pusher points the side they came from (+1 above, -1 below)."""
-    sg = np.sign(dth_prev[new])
-    sg = np.where(sg == 0, np.sign(gap[new]), sg)
+    sg = np.sign(g_prev[new])
+    sg = np.where(sg == 0, np.sign(g[new]), sg)
     sides[new] = np.where(sg == 0, -1, sg)
 
 
@@ -75,7 +91,7 @@ class LeafMechanics:
         self._contact = np.zeros(n, bool)
         self._tool_sides = np.zeros((n, len(self._tool)), np.int8)
         self._leaf_sides: dict[tuple[int, int], np.ndarray] = {}
-        self._X_prev: np.ndarray | None = None
+        self._X = self._X_prev = None
         self._prev_cache: dict[tuple[int, int], np.ndarray] = {}
         self._events: list[MechanicsEvent] = []
 
@@ -115,10 +131,10 @@ class LeafMechanics:
         where it was at the previous step.
         """
         T = np.asarray(T_plant_tcp, float)
-        X = self._tool @ T[:3, :3].T + T[:3, 3]
+        X = self._X = self._tool @ T[:3, :3].T + T[:3, 3]
         Xp = X if self._X_prev is None else self._X_prev
         d0, prm, ev = self._d.copy(), self.params, []
-        self._prev_cache = {}  # leaf pushers' angles at the start of the step
+        self._prev_cache = {}  # leaf pushers' distances at the start of the step
         hits = self._tool_pass(X, Xp, d0, T[:3, 3] + T[:3, :3] @ self._tool_c)
         for _ in range(3):  # a slip lets the leaf spring back in the same step
             d, bind = self._solve(d0, hits)
@@ -126,9 +142,9 @@ class LeafMechanics:
             for k in [k for k in hits if bind[k] and abs(d[k]) > prm.hold_angle]:
                 h, lf = hits[k], self._leaves[k]
                 i = h.binding(d[k])
-                reason = "edge" if lf.at_edge(h.s[i], h.r[i], h.cell[i]) else ""
+                reason = "edge" if self._off_edge(k, h, d[k]) else ""
                 if not reason and self._ring[i]:
-                    n = lf.rotation(d[k]) @ lf.normal[h.cell[i]]
+                    n = lf.normal_at(h.cell[i], d[k])
                     if math.acos(min(1.0, abs(float(n @ T[:3, 2])))) > prm.slip_angle:
                         reason = "angle"
                 if reason:
@@ -147,11 +163,11 @@ class LeafMechanics:
         contact, forces, F = np.zeros(len(d), bool), {}, np.zeros(3)
         for k, h in hits.items():
             lf, sides = self._leaves[k], self._tool_sides[k]
-            gap = sides * h.r * wrap(h.dth - d[k]) - self._rad
-            contact[k] = bind[k] or bool(np.any((sides != 0) & (gap <= prm.contact_tol)))
+            clear = sides * (h.g + h.gd * (d[k] - h.ref)) - self._rad
+            contact[k] = bind[k] or bool(np.any((sides != 0) & (clear <= prm.contact_tol)))
             if bind[k] and not self._broken[k]:
                 i = h.binding(d[k])
-                f = lf.truth.stiffness * abs(d[k]) / max(float(h.r[i]), 1e-3)
+                f = lf.truth.stiffness * abs(d[k]) / max(float(h.lever[i]), 1e-3)
                 tan = np.cross(lf.a, X[i] - lf.p)
                 forces[lf.truth.leaf_id] = float(f)
                 F -= np.sign(d[k]) * f * tan / max(np.linalg.norm(tan), 1e-12)
@@ -166,6 +182,19 @@ class LeafMechanics:
             t=t, deflections={i: float(x) for i, x in zip(ids, d, strict=True)},
             contacts=[ids[k] for k in np.nonzero(contact)[0]], forces=forces, tool_force=F,
             events=ev, broken=[ids[k] for k in np.nonzero(self._broken)[0]])
+
+    def _off_edge(self, k: int, h: _ToolHit, d: float) -> bool:
+        """Whether the tool holds leaf ``k`` only at its tip or at one side edge.
+
+        The support is every tool point within ``support_tol`` of touching; a leaf resting on
+        the ring by both side edges (a ring wider than a leaf with curled-down margins) is held.
+        """
+        sides = self._tool_sides[k]
+        clear = sides * (h.g + h.gd * (d - h.ref)) - self._rad
+        sup = (sides != 0) & (clear <= self.params.support_tol)
+        sup[h.binding(d)] = True
+        edge, v = self._leaves[k].at_edge(self._X[sup], d)
+        return bool(edge.all() and not ((v > 0).any() and (v < 0).any()))
 
     def _centres(self, d: np.ndarray) -> np.ndarray:
         """Blade bounding-sphere centres with the leaves deflected by ``d`` (Rodrigues)."""
@@ -186,71 +215,59 @@ class LeafMechanics:
         hits = {}
         for k in np.nonzero(near_leaf & ~self._released)[0]:
             lf, sides = self._leaves[k], self._tool_sides[k]
-            s, r, th = lf.cyl(X)
-            foot, thb, cell = lf.lookup(s, r)
-            dth = wrap(th - thb)
-            rel = wrap(dth - d0[k])
-            gap = r * rel
+            foot, cell, g, gd, lever = lf.probe(X, d0[k])
             m = foot & (sides == 0)
             if m.any():
-                sp, rp, thp = lf.cyl(Xp)
-                dthp = wrap(thp - lf.lookup(sp, rp)[1] - d0[k])
-                crossed = (np.sign(dthp) != np.sign(rel)) & (np.abs(dthp) < np.pi / 2) \
-                    & (np.abs(rel) < np.pi / 2)
-                _assign_sides(sides, m & ((np.abs(gap) < rad + prm.near_margin) | crossed),
-                              dthp, gap)
-            sides[(sides != 0) & (~foot | (sides * gap > rad + prm.release_margin))] = 0
-            if not sides.any():
-                continue
-            off = np.arcsin(np.clip(rad / np.maximum(r, 1e-9), 0, 1))
-            lo = np.where(sides < 0, dth + off, -_INF)
-            up = np.where(sides > 0, dth - off, _INF)
-            i_lo, i_up = int(np.argmax(lo)), int(np.argmin(up))
-            hits[k] = _ToolHit(float(lo[i_lo]), float(up[i_up]), i_lo, i_up, dth, s, r, cell)
+                g_prev = lf.probe(Xp, d0[k])[2]
+                crossed = np.sign(g_prev) != np.sign(g)
+                _assign_sides(sides, m & ((np.abs(g) < rad + prm.near_margin) | crossed),
+                              g_prev, g)
+            sides[(sides != 0) & (~foot | (sides * g > rad + prm.release_margin))] = 0
+            if sides.any():
+                hits[k] = self._hit(sides, d0[k], cell, g, gd, lever)
         return hits
+
+    def _hit(self, sides, ref, cell, g, gd, lever) -> _ToolHit:
+        lo, up = _bounds(sides, g, gd, lever, self._rad, ref, self.params.min_push_cos)
+        i_lo, i_up = int(np.argmax(lo)), int(np.argmin(up))
+        return _ToolHit(ref, float(lo[i_lo]), float(up[i_up]), i_lo, i_up, cell, g, gd, lever)
+
+    def _reprobe(self, k: int, d: float) -> _ToolHit:
+        """The tool's bounds on leaf ``k`` linearised again about ``d`` (sides kept)."""
+        _, cell, g, gd, lever = self._leaves[k].probe(self._X, d)
+        return self._hit(self._tool_sides[k], d, cell, g, gd, lever)
 
     def _rearm(self, X, d) -> None:
         """A leaf that slipped feels the tool again once the tool is clear of it."""
-        prm = self.params
         for k in np.nonzero(self._released)[0]:
-            lf = self._leaves[k]
-            s, r, th = lf.cyl(X)
-            foot, thb, _ = lf.lookup(s, r)
-            gap = r * wrap(th - thb - d[k])
-            if not np.any(foot & (np.abs(gap) < self._rad + prm.near_margin)):
+            foot, _, g, _, _ = self._leaves[k].probe(X, d[k])
+            if not np.any(foot & (np.abs(g) < self._rad + self.params.near_margin)):
                 self._released[k] = False
 
     def _pair(self, k: int, j: int, d, d0, Y) -> tuple[float, float]:
         """Bounds on leaf ``k`` from the blade points ``Y`` of deflected leaf ``j``."""
         prm, lf, c = self.params, self._leaves[k], self.params.leaf_clearance
-        s, r, th = lf.cyl(Y)
-        foot, thb, _ = lf.lookup(s, r)
+        foot, _, g, gd, lever = lf.probe(Y, d[k])
         sides = self._leaf_sides.get((k, j))
-        if sides is None and not foot.any():
-            return -_INF, _INF
-        dth = wrap(th - thb)
-        rel = wrap(dth - d[k])
-        gap = r * rel
         if sides is None:
+            if not foot.any():
+                return -_INF, _INF
             sides = np.zeros(len(Y), np.int8)
         m = foot & (sides == 0)
         if m.any():
-            dthp = self._prev_cache.get((k, j))
-            if dthp is None:
-                sp, rp, thp = lf.cyl(self._leaves[j].points(d0[j]))
-                dthp = self._prev_cache[(k, j)] = wrap(thp - lf.lookup(sp, rp)[1] - d0[k])
-            crossed = (np.sign(dthp) != np.sign(rel)) & (np.abs(dthp) < np.pi / 2) \
-                & (np.abs(rel) < np.pi / 2)
-            _assign_sides(sides, m & ((np.abs(gap) < c + prm.near_margin) | crossed), dthp, gap)
-        sides[(sides != 0) & (~foot | (sides * gap > c + prm.release_margin))] = 0
+            g_prev = self._prev_cache.get((k, j))
+            if g_prev is None:
+                g_prev = lf.probe(self._leaves[j].points(d0[j]), d0[k])[2]
+                self._prev_cache[(k, j)] = g_prev
+            crossed = np.sign(g_prev) != np.sign(g)
+            _assign_sides(sides, m & ((np.abs(g) < c + prm.near_margin) | crossed), g_prev, g)
+        sides[(sides != 0) & (~foot | (sides * g > c + prm.release_margin))] = 0
         if not sides.any():
             self._leaf_sides.pop((k, j), None)
             return -_INF, _INF
         self._leaf_sides[(k, j)] = sides
-        off = np.arcsin(np.clip(c / np.maximum(r, 1e-9), 0, 1))
-        lo = np.where(sides < 0, dth + off, -_INF).max()
-        up = np.where(sides > 0, dth - off, _INF).min()
-        return float(lo), float(up)
+        lo, up = _bounds(sides, g, gd, lever, c, d[k], prm.min_push_cos)
+        return float(lo.max()), float(up.min())
 
     def _solve(self, d0: np.ndarray, hits: dict[int, _ToolHit]):
         """Gauss-Seidel over the leaves: each takes the δ closest to rest within its bounds."""
@@ -285,7 +302,7 @@ class LeafMechanics:
                         lo, s_lo = a, j
                     if b < up:
                         up, s_up = b, j
-                x, src, tb = target[k], -1, False
+                x, src = target[k], -1
                 if lo <= up:
                     x = min(max(x, lo), up)
                     src = s_lo if x == lo else (s_up if x == up else -1)
@@ -293,14 +310,7 @@ class LeafMechanics:
                     x, src = (lo, s_lo) if prio[s_lo] < prio[s_up] else (up, s_up)
                 else:
                     x, src = min(max(d0[k], up), lo), s_lo
-                h = hits.get(k)
-                if h is not None:
-                    if h.lower > h.upper:  # caught between tool points: split the difference
-                        x, tb = 0.5 * (h.lower + h.upper), True
-                    elif x < h.lower or (x == h.lower and x > target[k]):
-                        x, tb = h.lower, True
-                    elif x > h.upper or (x == h.upper and x < target[k]):
-                        x, tb = h.upper, True
+                x, tb = self._apply_tool(k, x, target[k], hits)
                 prio[k] = 0 if tb else (prio[src] + 1 if src >= 0 else _INF)
                 change = max(change, abs(x - d[k]))
                 if x != d[k]:
@@ -312,3 +322,21 @@ class LeafMechanics:
         self._prio = prio
         return d, bind
 
+    def _apply_tool(self, k: int, x: float, target: float, hits) -> tuple[float, bool]:
+        """Clip ``x`` into the tool's bounds on leaf ``k`` (the tool wins over leaves)."""
+        h, x_leaf = hits.get(k), x
+        for _ in range(4):  # re-linearise while the answer moves far from the probe
+            if h is None:
+                return x, False
+            if h.lower > h.upper:  # caught between tool points: split the difference
+                x, tb = 0.5 * (h.lower + h.upper), True
+            elif x_leaf < h.lower or (x_leaf == h.lower and x_leaf > target):
+                x, tb = h.lower, True
+            elif x_leaf > h.upper or (x_leaf == h.upper and x_leaf < target):
+                x, tb = h.upper, True
+            else:
+                x, tb = x_leaf, False
+            if abs(x - h.ref) <= _RELINEARIZE:
+                break
+            h = hits[k] = self._reprobe(k, x)
+        return x, tb

@@ -21,12 +21,14 @@ class MechanicsParams:
     slip_angle: float = math.radians(35.0)  # ring plane vs blade at the contact
     hold_angle: float = math.radians(0.5)  # |δ| from which the tool counts as holding a leaf
     edge_margin: float = 0.003  # a held contact this close to the tip/side edges slips off
+    support_tol: float = 0.001  # tool points this close to the blade share in holding it
     near_margin: float = 0.006  # > the largest tool step (2 mm) plus slack
     release_margin: float = 0.012
     contact_tol: float = 0.0005
     leaf_clearance: float = 0.0005
+    min_push_cos: float = 0.1  # a pusher moving more tangentially than this slides along
     leaf_samples: int = 64  # blade points a deflected leaf pushes its neighbours with
-    grid_cells: int = 40  # height-field cells along the blade's longer (s, r) extent
+    grid_cells: int = 40  # height-field cells along the blade's longer extent
     max_iterations: int = 12
     tol: float = 1e-7  # rad, fixed-point convergence
 

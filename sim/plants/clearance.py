@@ -61,6 +61,11 @@ def near_tubes(q: np.ndarray, q_radius, centres: np.ndarray, radii: np.ndarray,
     if not len(centres) or not len(q):
         return np.zeros(len(q), bool)
     q_radius = np.broadcast_to(np.asarray(q_radius, dtype=np.float64), (len(q),))
+    reach = q_radius.max() + radii.max() + gap
+    box = np.all((centres > q.min(0) - reach) & (centres < q.max(0) + reach), axis=1)
+    centres, radii = centres[box], radii[box]
+    if not len(centres):
+        return np.zeros(len(q), bool)
     d2 = np.sum((q[:, None, :] - centres[None]) ** 2, axis=2)
     lim = q_radius[:, None] + radii[None] + gap
     return np.any(d2 < lim * lim, axis=1)

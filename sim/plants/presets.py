@@ -70,7 +70,7 @@ class PresetSpec:
     break_angle: float = 70.0  # deg
     stiffness: float = 0.02  # N·m/rad for a 30 cm² leaf; scales with area^0.75
     tiny: int = 0
-    tiny_area: tuple[float, float] = (0.3 * CM2, 0.8 * CM2)
+    tiny_area: tuple[float, float] = (0.15 * CM2, 0.45 * CM2)  # ≈ 1 cm long
     default_seed: int = 0
 
 
@@ -133,7 +133,7 @@ PRESETS: dict[str, PresetSpec] = {
         curl=(-0.1, 0.25), petiole_radius=0.002, petiole_rise=(55.0, 80.0),
         petiole_range=(0.02, 0.35), crown=(0.0, 0.05), leaf_top=linear(30, 88, 34),
         leaf_back=linear(92, 140, 72), leaf_specular=0.25, break_angle=80.0, stiffness=0.035,
-        tiny=1, tiny_area=(0.8 * CM2, 2.0 * CM2), default_seed=106),
+        tiny=1, tiny_area=(0.4 * CM2, 1.0 * CM2), default_seed=106),
     "chroma-belize": PresetSpec(
         name="chroma-belize", species="Cordyline fruticosa 'Chroma Belize'", n_leaves=13,
         height_mean=20.7 * CM, height_std=5.0 * CM, area_mean=40.1 * CM2, area_std=21.7 * CM2,
@@ -143,7 +143,7 @@ PRESETS: dict[str, PresetSpec] = {
         droop=(0.1, 0.6), curl=(0.0, 0.3), petiole_radius=0.0025, petiole_frac=(0.05, 0.12),
         leaf_top=linear(62, 98, 44), leaf_back=linear(120, 80, 90),
         variegation_color=linear(200, 52, 92), variegation=0.35, break_angle=60.0,
-        stiffness=0.025, tiny=2, tiny_area=(0.4 * CM2, 1.2 * CM2), default_seed=107),
+        stiffness=0.025, tiny=2, tiny_area=(0.2 * CM2, 0.6 * CM2), default_seed=107),
     "croton": PresetSpec(
         name="croton", species="Codiaeum variegatum", n_leaves=9, height_mean=19.7 * CM,
         height_std=4.4 * CM, area_mean=27.8 * CM2, area_std=10.5 * CM2, habit="stem",

@@ -31,8 +31,8 @@ def place_parts(parts: list[Part], T: np.ndarray) -> list[Part]:
     return [(mesh.transformed(T), cid, mat) for mesh, cid, mat in parts]
 
 
-def turntable_marker_specs(n: int = 8, dictionary: str = "DICT_4X4_50", size: float = 0.045,
-                           radius: float = 0.155, first_id: int = 0) -> list[MarkerSpec]:
+def turntable_marker_specs(n: int = 8, dictionary: str = "DICT_4X4_50", size: float = 0.055,
+                           radius: float = 0.16, first_id: int = 0) -> list[MarkerSpec]:
     """The marker ring on the turntable top, ``T_parent_marker`` = T_turntable_marker."""
     specs = []
     for k in range(n):
@@ -72,7 +72,7 @@ def _disc(radius: float, thickness: float, segments: int) -> Mesh:
     return Mesh(verts, faces, uv)
 
 
-def turntable_parts(radius: float = 0.20, thickness: float = 0.03,
+def turntable_parts(radius: float = 0.22, thickness: float = 0.03,
                     markers: list[MarkerSpec] | None = None, segments: int = 128) -> list[Part]:
     """The turntable disc (mid-grey matte, id TURNTABLE) and its markers, TURNTABLE frame.
 

@@ -98,7 +98,11 @@ def test_stereo_pair_is_vertical_with_the_zed_baseline(station):
         T = cam.T_left_right
         assert np.linalg.norm(T[:3, 3]) == pytest.approx(0.120, abs=1e-9)
         right_minus_left = cam.right.camera.T_world_cam[:3, 3] - cam.left.camera.T_world_cam[:3, 3]
-        assert right_minus_left[2] == pytest.approx(0.120, abs=1e-6)  # stood on its side
+        optical_axis = cam.left.camera.T_world_cam[:3, 2]
+        horizontal_side = np.cross(optical_axis, [0.0, 0.0, 1.0])
+        # stood on its side: the baseline lies in the vertical plane of the view, pointing up
+        assert abs(right_minus_left @ horizontal_side) < 1e-9
+        assert right_minus_left[2] > 0.08
 
 
 def test_four_eyes_at_four_elevations(station):

@@ -24,7 +24,8 @@ def test_default_station_is_valid_and_all_sim():
 @pytest.mark.parametrize("old, new, field, expect", [
     ("driver: sim\n    position", "driver: simm\n    position", "scan.turntable.driver", "one of"),
     ("max_speed: 1.0  ", "max_speed: -1.0 ", "scan.turntable.max_speed", "out of range"),
-    ("resolution: [640, 360]       # per eye", "resolution: [640]", "resolution", "minItems"),
+    ("resolution: [640, 360]       # per eye, width × height", "resolution: [640]", "resolution",
+     "minItems"),
     ("baseline: 0.120              # m", "baseline: wide", "baseline", "expected number"),
     ("  exposure: 0.010", "  exposur: 0.010", "scan", "unknown field 'exposur'"),
 ])
