@@ -86,7 +86,9 @@ class CameraIntrinsics:
         if not (self.fx > 0 and self.fy > 0):
             raise ValueError(f"focal lengths must be positive, got fx={self.fx}, fy={self.fy}")
         if len(self.dist) != 5:
-            raise ValueError(f"distortion needs 5 coefficients (k1 k2 p1 p2 k3), got {len(self.dist)}")
+            raise ValueError(
+                f"distortion needs 5 coefficients (k1 k2 p1 p2 k3), got {len(self.dist)}"
+            )
 
     @property
     def K(self) -> np.ndarray:
@@ -312,8 +314,12 @@ class Arm(Device):
     def joint_positions(self) -> np.ndarray: ...
 
     @abc.abstractmethod
-    def execute(self, trajectory: JointTrajectory, allowed_contacts: tuple[str, ...] = (),
-                timeout: float | None = None) -> ArmStatus: ...
+    def execute(
+        self,
+        trajectory: JointTrajectory,
+        allowed_contacts: tuple[str, ...] = (),
+        timeout: float | None = None,
+    ) -> ArmStatus: ...
 
     @abc.abstractmethod
     def status(self) -> ArmStatus: ...

@@ -52,8 +52,9 @@ def _render(args: argparse.Namespace, load_station_cfg) -> int:
 
     if args.plant not in preset_names():
         build_plant(args.plant)  # raises the generator's clear error
-    station = build_sim_station(load_station_cfg(args.station), plant_name=args.plant,
-                                seed=args.seed, with_arm=False)
+    station = build_sim_station(
+        load_station_cfg(args.station), plant_name=args.plant, seed=args.seed, with_arm=False
+    )
     with station:
         scan = render_scan(station, stops=args.stops)
     sheet = write_scan(scan, station, args.out)

@@ -29,8 +29,9 @@ class MarkerVisibility:
     unoccluded: float
 
 
-def marker_visibility(spec, index: int, T_world_parent: np.ndarray, camera: PinholeCamera,
-                      id_image: np.ndarray) -> MarkerVisibility:
+def marker_visibility(
+    spec, index: int, T_world_parent: np.ndarray, camera: PinholeCamera, id_image: np.ndarray
+) -> MarkerVisibility:
     """Is turntable marker ``index`` fully in view, big enough, facing and unoccluded?"""
     corners = marker_corners_world(spec, T_world_parent)
     centre = corners.mean(axis=0)
@@ -51,8 +52,9 @@ def marker_visibility(spec, index: int, T_world_parent: np.ndarray, camera: Pinh
     covered = poly.astype(bool)
     n = max(int(covered.sum()), 1)
     unocc = float((id_image[covered] == ids.TURNTABLE_MARKER_BASE + index).sum()) / n
-    visible = bool(inside and area >= MIN_MARKER_PIXELS and facing >= MIN_FACING
-                   and unocc >= MIN_UNOCCLUDED)
+    visible = bool(
+        inside and area >= MIN_MARKER_PIXELS and facing >= MIN_FACING and unocc >= MIN_UNOCCLUDED
+    )
     return MarkerVisibility(spec.marker_id, visible, area, facing, unocc)
 
 

@@ -53,8 +53,9 @@ class ScanRender:
         return hit, vis
 
 
-def render_scan(station: SimStation, *, stops: int = 24, detect: bool = True,
-                progress: bool = True) -> ScanRender:
+def render_scan(
+    station: SimStation, *, stops: int = 24, detect: bool = True, progress: bool = True
+) -> ScanRender:
     """Turn the scan turntable through ``stops`` even stops and capture every eye at each."""
     if stops < 1:
         raise ValueError(f"a scan needs at least one stop, got {stops}")
@@ -63,8 +64,12 @@ def render_scan(station: SimStation, *, stops: int = 24, detect: bool = True,
     specs = turntable_marker_specs()
     t_sim0 = world.clock.now()
     wall = 0.0
-    bar = tqdm(total=stops * len(station.scan_eyes()), desc=f"render {world.plant.name}",
-               unit="view", disable=not progress)
+    bar = tqdm(
+        total=stops * len(station.scan_eyes()),
+        desc=f"render {world.plant.name}",
+        unit="view",
+        disable=not progress,
+    )
     for k in range(stops):
         angle = 2 * np.pi * k / stops
         t0 = time.perf_counter()
@@ -75,12 +80,20 @@ def render_scan(station: SimStation, *, stops: int = 24, detect: bool = True,
         T_world_tt = world.T_world_turntable("scan")
         for eye, frame in zip(station.scan_eyes(), frames, strict=True):
             truth = world.last_truth[eye.name]
-            view = ScanView(k, eye.name, angle, frame.image, T_plant_world @ eye.camera.T_world_cam,
-                            ids.is_plant(truth.ids))
+            view = ScanView(
+                k,
+                eye.name,
+                angle,
+                frame.image,
+                T_plant_world @ eye.camera.T_world_cam,
+                ids.is_plant(truth.ids),
+            )
             if detect:
                 view.markers_visible = [
-                    s.marker_id for i, s in enumerate(specs)
-                    if marker_visibility(s, i, T_world_tt, eye.camera, truth.ids).visible]
+                    s.marker_id
+                    for i, s in enumerate(specs)
+                    if marker_visibility(s, i, T_world_tt, eye.camera, truth.ids).visible
+                ]
                 view.markers_detected = sorted(detect_markers(frame.image))
             views.append(view)
             bar.update()
@@ -101,17 +114,37 @@ def write_scan(scan: ScanRender, station: SimStation, out: Path) -> Path:
         cv2.imwrite(str(out / "masks" / f"{stem}.png"), v.mask.astype(np.uint8) * 255)
         K = eyes[v.eye].intrinsics
         k1, k2, p1, p2, k3 = K.dist
-        frames.append({
-            "file_path": f"images/{stem}.png", "mask_path": f"masks/{stem}.png",
-            "transform_matrix": (v.T_plant_cam @ OPENCV_TO_OPENGL).tolist(),
-            "camera_model": "OPENCV", "w": K.width, "h": K.height,
-            "fl_x": K.fx, "fl_y": K.fy, "cx": K.cx, "cy": K.cy,
-            "k1": k1, "k2": k2, "k3": k3, "p1": p1, "p2": p2,
-            "eye": v.eye, "stop": v.stop, "turntable_angle": v.angle_commanded,
-        })
-    doc = {"camera_model": "OPENCV", "frames": frames,
-           "botanybot": {"source": "simulator ground truth", "plant": scan.plant,
-                         "frame": "plant (origin at pot bottom centre, z up), metres"}}
+        frames.append(
+            {
+                "file_path": f"images/{stem}.png",
+                "mask_path": f"masks/{stem}.png",
+                "transform_matrix": (v.T_plant_cam @ OPENCV_TO_OPENGL).tolist(),
+                "camera_model": "OPENCV",
+                "w": K.width,
+                "h": K.height,
+                "fl_x": K.fx,
+                "fl_y": K.fy,
+                "cx": K.cx,
+                "cy": K.cy,
+                "k1": k1,
+                "k2": k2,
+                "k3": k3,
+                "p1": p1,
+                "p2": p2,
+                "eye": v.eye,
+                "stop": v.stop,
+                "turntable_angle": v.angle_commanded,
+            }
+        )
+    doc = {
+        "camera_model": "OPENCV",
+        "frames": frames,
+        "botanybot": {
+            "source": "simulator ground truth",
+            "plant": scan.plant,
+            "frame": "plant (origin at pot bottom centre, z up), metres",
+        },
+    }
     (out / "transforms.json").write_text(json.dumps(doc, indent=1))
     sheet_path = out / "contact_sheet.png"
     cv2.imwrite(str(sheet_path), cv2.cvtColor(scan_contact_sheet(scan), cv2.COLOR_RGB2BGR))
@@ -119,7 +152,7 @@ def write_scan(scan: ScanRender, station: SimStation, out: Path) -> Path:
 
 
 def scan_contact_sheet(scan: ScanRender, stops_shown: int = 6, max_width: int = 1600) -> np.ndarray:
-    """A grid of a few stops × every eye, each image turned upright (the ZEDs stand on their side)."""
+    """A few stops × every eye, each image turned upright (the ZEDs stand on their side)."""
     n_stops = 1 + max(v.stop for v in scan.views)
     shown = sorted({round(i * n_stops / stops_shown) % n_stops for i in range(stops_shown)})
     eyes = list(dict.fromkeys(v.eye for v in scan.views))

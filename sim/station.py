@@ -24,8 +24,10 @@ def _get(d: dict, key: str, where: str, kind=None):
         raise SimConfigError(f"{where}: missing field {key!r}")
     v = d[key]
     if kind is not None and not isinstance(v, kind):
-        raise SimConfigError(f"{where}.{key}: expected {getattr(kind, '__name__', kind)}, "
-                             f"got {type(v).__name__} {v!r}")
+        raise SimConfigError(
+            f"{where}.{key}: expected {getattr(kind, '__name__', kind)}, "
+            f"got {type(v).__name__} {v!r}"
+        )
     return v
 
 
@@ -71,14 +73,22 @@ def _intrinsics(d: dict, resolution, where: str) -> CameraIntrinsics:
     try:
         w, h = (int(v) for v in resolution)
     except (TypeError, ValueError):
-        raise SimConfigError(f"{where}.resolution: expected [width, height], got {resolution!r}") from None
+        raise SimConfigError(
+            f"{where}.resolution: expected [width, height], got {resolution!r}"
+        ) from None
     if w <= 0 or h <= 0:
         raise SimConfigError(f"{where}.resolution: width and height must be positive, got {w}×{h}")
     dist = d.get("dist", [0, 0, 0, 0, 0])
     try:
-        return CameraIntrinsics(w, h, float(_get(d, "fx", where)), float(_get(d, "fy", where)),
-                                float(_get(d, "cx", where)), float(_get(d, "cy", where)),
-                                tuple(float(x) for x in dist))
+        return CameraIntrinsics(
+            w,
+            h,
+            float(_get(d, "fx", where)),
+            float(_get(d, "fy", where)),
+            float(_get(d, "cx", where)),
+            float(_get(d, "cy", where)),
+            tuple(float(x) for x in dist),
+        )
     except (TypeError, ValueError) as e:
         raise SimConfigError(f"{where}: {e}") from None
 
@@ -96,9 +106,11 @@ class SimStation:
     extra: dict = field(default_factory=dict)
 
     def devices(self) -> dict[str, Device]:
-        devs: dict[str, Device] = {self.scan_turntable.name: self.scan_turntable,
-                                   self.inspection_turntable.name: self.inspection_turntable,
-                                   self.inspection_camera.name: self.inspection_camera}
+        devs: dict[str, Device] = {
+            self.scan_turntable.name: self.scan_turntable,
+            self.inspection_turntable.name: self.inspection_turntable,
+            self.inspection_camera.name: self.inspection_camera,
+        }
         for s in self.stereo_cameras:
             devs[s.name] = s
         for d in (self.arm, self.tool):
@@ -121,15 +133,21 @@ class SimStation:
 
 
 def _turntable(cfg: dict, where: str, world: SimWorld, site: str, rng, faults) -> SimTurntable:
-    kw = {k: float(cfg[k]) for k in ("max_speed", "max_accel", "settle_time", "repeatability_deg")
-          if k in cfg}
+    kw = {
+        k: float(cfg[k])
+        for k in ("max_speed", "max_accel", "settle_time", "repeatability_deg")
+        if k in cfg
+    }
     if "ticks_per_rev" in cfg:
         kw["ticks_per_rev"] = int(cfg["ticks_per_rev"])
-    return SimTurntable(str(_get(cfg, "name", where, str)), world, site, rng=rng, faults=faults, **kw)
+    return SimTurntable(
+        str(_get(cfg, "name", where, str)), world, site, rng=rng, faults=faults, **kw
+    )
 
 
-def build_sim_station(cfg: dict, *, plant_name: str | None = None, seed: int | None = None,
-                      with_arm: bool = True) -> SimStation:
+def build_sim_station(
+    cfg: dict, *, plant_name: str | None = None, seed: int | None = None, with_arm: bool = True
+) -> SimStation:
     """The simulated station described by ``cfg`` (a parsed station.sim.yaml)."""
     sim_cfg = cfg.get("sim", {}) or {}
     seed = int(sim_cfg.get("seed", 0) if seed is None else seed)
@@ -141,22 +159,27 @@ def build_sim_station(cfg: dict, *, plant_name: str | None = None, seed: int | N
     insp = _get(cfg, "inspection", "station")
     scan_tt = _get(scan, "turntable", "scan")
     insp_tt = _get(insp, "turntable", "inspection")
-    sites = {"scan": scan_site(_vec(scan_tt, "position", "scan.turntable")),
-             "inspection": inspection_site(_vec(insp_tt, "position", "inspection.turntable"))}
+    sites = {
+        "scan": scan_site(_vec(scan_tt, "position", "scan.turntable")),
+        "inspection": inspection_site(_vec(insp_tt, "position", "inspection.turntable")),
+    }
 
     placement = sim_cfg.get("placement", {}) or {}
     offset = np.asarray(placement.get("offset_xy", [0.0, 0.0]), dtype=np.float64)
     T_turntable_plant = translation([offset[0], offset[1], 0.0]) @ rot_z(
-        np.deg2rad(float(placement.get("yaw_deg", 0.0))))
+        np.deg2rad(float(placement.get("yaw_deg", 0.0)))
+    )
     render_cfg = sim_cfg.get("render", {}) or {}
     noise = SensorNoise(**{k: float(v) for k, v in render_cfg.items()})
-    world = SimWorld(plant, sites, T_turntable_plant=T_turntable_plant, noise=noise,
-                     clock=SimClock())
+    world = SimWorld(
+        plant, sites, T_turntable_plant=T_turntable_plant, noise=noise, clock=SimClock()
+    )
     faults = FaultPlan()
 
     scan_turntable = _turntable(scan_tt, "scan.turntable", world, "scan", next(streams), faults)
-    inspection_turntable = _turntable(insp_tt, "inspection.turntable", world, "inspection",
-                                      next(streams), faults)
+    inspection_turntable = _turntable(
+        insp_tt, "inspection.turntable", world, "inspection", next(streams), faults
+    )
 
     exposure = float(scan.get("exposure", 0.01))
     stereo = []
@@ -168,27 +191,52 @@ def build_sim_station(cfg: dict, *, plant_name: str | None = None, seed: int | N
         baseline = float(_get(sc, "baseline", where))
         if baseline <= 0:
             raise SimConfigError(f"{where}.baseline: must be positive, got {baseline}")
-        T_left = aim(_vec(mount, "left_eye", f"{where}.mount"), _vec(mount, "look_at", f"{where}.mount"),
-                     baseline_up=bool(mount.get("baseline_up", True)), where=f"{where}.mount")
+        T_left = aim(
+            _vec(mount, "left_eye", f"{where}.mount"),
+            _vec(mount, "look_at", f"{where}.mount"),
+            baseline_up=bool(mount.get("baseline_up", True)),
+            where=f"{where}.mount",
+        )
         T_right = T_left @ translation([baseline, 0.0, 0.0])
         eyes = []
         for side, T in (("left", T_left), ("right", T_right)):
             K = _intrinsics(_get(sc, side, where, dict), res, f"{where}.{side}")
-            eyes.append(SimCamera(f"{name}/{side}", world, "scan", K, T, exposure=exposure,
-                                  rng=next(streams), faults=faults))
+            eyes.append(
+                SimCamera(
+                    f"{name}/{side}",
+                    world,
+                    "scan",
+                    K,
+                    T,
+                    exposure=exposure,
+                    rng=next(streams),
+                    faults=faults,
+                )
+            )
         stereo.append(SimStereoCamera(name, eyes[0], eyes[1], faults=faults))
 
     cam_cfg = _get(insp, "camera", "inspection")
     mount = _get(cam_cfg, "mount", "inspection.camera", dict)
-    T_brio = aim(_vec(mount, "eye", "inspection.camera.mount"),
-                 _vec(mount, "look_at", "inspection.camera.mount"),
-                 baseline_up=bool(mount.get("baseline_up", False)), where="inspection.camera.mount")
-    brio = SimCamera(str(_get(cam_cfg, "name", "inspection.camera", str)), world, "inspection",
-                     _intrinsics(_get(cam_cfg, "intrinsics", "inspection.camera", dict),
-                                 _get(cam_cfg, "resolution", "inspection.camera", list),
-                                 "inspection.camera"),
-                     T_brio, exposure=float(cam_cfg.get("exposure", 0.008)), rng=next(streams),
-                     faults=faults)
+    T_brio = aim(
+        _vec(mount, "eye", "inspection.camera.mount"),
+        _vec(mount, "look_at", "inspection.camera.mount"),
+        baseline_up=bool(mount.get("baseline_up", False)),
+        where="inspection.camera.mount",
+    )
+    brio = SimCamera(
+        str(_get(cam_cfg, "name", "inspection.camera", str)),
+        world,
+        "inspection",
+        _intrinsics(
+            _get(cam_cfg, "intrinsics", "inspection.camera", dict),
+            _get(cam_cfg, "resolution", "inspection.camera", list),
+            "inspection.camera",
+        ),
+        T_brio,
+        exposure=float(cam_cfg.get("exposure", 0.008)),
+        rng=next(streams),
+        faults=faults,
+    )
 
     station = SimStation(world, scan_turntable, stereo, inspection_turntable, brio, faults)
     if with_arm:

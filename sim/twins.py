@@ -38,10 +38,20 @@ def trapezoid_duration(distance: float, max_speed: float, max_accel: float) -> f
 class SimTurntable(Turntable):
     """A stepper turntable: reports the commanded angle; the plate lands within ±repeatability."""
 
-    def __init__(self, name: str, world: SimWorld, site: str, *, max_speed: float = 1.0,
-                 max_accel: float = 2.0, settle_time: float = 0.3, repeatability_deg: float = 0.1,
-                 ticks_per_rev: int = 24000, rng: np.random.Generator | None = None,
-                 faults: FaultPlan | None = None):
+    def __init__(
+        self,
+        name: str,
+        world: SimWorld,
+        site: str,
+        *,
+        max_speed: float = 1.0,
+        max_accel: float = 2.0,
+        settle_time: float = 0.3,
+        repeatability_deg: float = 0.1,
+        ticks_per_rev: int = 24000,
+        rng: np.random.Generator | None = None,
+        faults: FaultPlan | None = None,
+    ):
         super().__init__(name)
         if max_speed <= 0 or max_accel <= 0:
             raise SimConfigError(f"{name}: max_speed and max_accel must be positive")
@@ -87,12 +97,20 @@ class SimTurntable(Turntable):
         self.faults.check(self.name, "rotate", timeout)
         duration = trapezoid_duration(delta, self.max_speed, self.max_accel) + self.settle_time
         if duration > timeout:
-            raise DeviceTimeout(self.name, f"move of {np.rad2deg(delta):.1f}° needs {duration:.1f} s "
-                                           f"> timeout {timeout:.1f} s")
+            raise DeviceTimeout(
+                self.name,
+                f"move of {np.rad2deg(delta):.1f}° needs {duration:.1f} s "
+                f"> timeout {timeout:.1f} s",
+            )
         self._ticks += int(round(delta / TWO_PI * self.ticks_per_rev))
         self.world.clock.advance(duration)
-        error = float(np.clip(self.rng.normal(0.0, self.repeatability / 3.0),
-                              -self.repeatability, self.repeatability))
+        error = float(
+            np.clip(
+                self.rng.normal(0.0, self.repeatability / 3.0),
+                -self.repeatability,
+                self.repeatability,
+            )
+        )
         self.world.set_turntable_angle(self.site, self._encoder_angle() + error)
         self.moves += 1
         return self._encoder_angle()
@@ -120,9 +138,18 @@ class SimCamera(Camera):
 
     readout_time = 1.0 / 30.0
 
-    def __init__(self, name: str, world: SimWorld, site: str, intrinsics: CameraIntrinsics,
-                 T_world_cam: np.ndarray, *, exposure: float = 0.01,
-                 rng: np.random.Generator | None = None, faults: FaultPlan | None = None):
+    def __init__(
+        self,
+        name: str,
+        world: SimWorld,
+        site: str,
+        intrinsics: CameraIntrinsics,
+        T_world_cam: np.ndarray,
+        *,
+        exposure: float = 0.01,
+        rng: np.random.Generator | None = None,
+        faults: FaultPlan | None = None,
+    ):
         super().__init__(name)
         self.world, self.site = world, site
         self._intrinsics = intrinsics
@@ -166,18 +193,26 @@ class SimCamera(Camera):
 
     def _expose(self) -> Frame:
         """Render what the eye sees now; the caller advances the clock."""
-        result = self.world.render(self.site, self.name, self.camera,
-                                   self.exposure / self.nominal_exposure, self.rng)
+        result = self.world.render(
+            self.site, self.name, self.camera, self.exposure / self.nominal_exposure, self.rng
+        )
         self.frames_taken += 1
-        return Frame(result.rgb, self.world.clock.now(), self.name, self._intrinsics,
-                     self.exposure, {"frame_index": self.frames_taken})
+        return Frame(
+            result.rgb,
+            self.world.clock.now(),
+            self.name,
+            self._intrinsics,
+            self.exposure,
+            {"frame_index": self.frames_taken},
+        )
 
 
 class SimStereoCamera(StereoCamera):
     """A ZED 2: two eyes exposed together, right eye at +baseline along the left eye's x axis."""
 
-    def __init__(self, name: str, left: SimCamera, right: SimCamera,
-                 faults: FaultPlan | None = None):
+    def __init__(
+        self, name: str, left: SimCamera, right: SimCamera, faults: FaultPlan | None = None
+    ):
         super().__init__(name)
         self.left, self.right = left, right
         self.faults = faults or FaultPlan()
@@ -221,4 +256,3 @@ class SimStereoCamera(StereoCamera):
         t = self.left.world.clock.advance(self.left.exposure + self.left.readout_time)
         lf.timestamp = rf.timestamp = t
         return lf, rf
-

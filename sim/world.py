@@ -105,7 +105,9 @@ class SimWorld:
     def _mechanics_key(self) -> tuple:
         if self.mechanics is None:
             return ()
-        return tuple(round(float(self.mechanics.deflection(lf.leaf_id)), 6) for lf in self.plant.leaves)
+        return tuple(
+            round(float(self.mechanics.deflection(lf.leaf_id)), 6) for lf in self.plant.leaves
+        )
 
     def scene_parts(self, site: str) -> list:
         s = self.sites[site]
@@ -119,16 +121,26 @@ class SimWorld:
         return parts
 
     def scene(self, site: str) -> RayScene:
-        key = (self.sites[site].angle, self.plant_site, self._mechanics_key(),
-               tuple(self.T_turntable_plant.ravel()))
+        key = (
+            self.sites[site].angle,
+            self.plant_site,
+            self._mechanics_key(),
+            tuple(self.T_turntable_plant.ravel()),
+        )
         cached = self._scene_cache.get(site)
         if cached is None or cached[0] != key:
             cached = (key, RayScene(self.scene_parts(site)))
             self._scene_cache[site] = cached
         return cached[1]
 
-    def render(self, site: str, camera_name: str, camera: PinholeCamera, exposure: float,
-               rng: np.random.Generator) -> RenderResult:
+    def render(
+        self,
+        site: str,
+        camera_name: str,
+        camera: PinholeCamera,
+        exposure: float,
+        rng: np.random.Generator,
+    ) -> RenderResult:
         result = self.scene(site).render(camera, exposure=exposure, noise=self.noise, rng=rng)
         self.last_truth[camera_name] = result
         return result
@@ -141,20 +153,26 @@ class SimWorld:
         if p[2] <= 0.05:
             raise SimConfigError(
                 f"camera {name!r} looks away from the {site} turntable: its centre is "
-                f"{'behind' if p[2] <= 0 else 'at'} the camera (z = {p[2]:.3f} m)")
+                f"{'behind' if p[2] <= 0 else 'at'} the camera (z = {p[2]:.3f} m)"
+            )
         uv = camera.project(target[None])[0]
         w, h = camera.intrinsics.width, camera.intrinsics.height
         if not (0 <= uv[0] < w and 0 <= uv[1] < h):
             raise SimConfigError(
                 f"camera {name!r}: the {site} turntable centre projects to pixel "
-                f"({uv[0]:.0f}, {uv[1]:.0f}), outside its {w}×{h} image")
+                f"({uv[0]:.0f}, {uv[1]:.0f}), outside its {w}×{h} image"
+            )
 
 
 def scan_site(position, *, turntable_radius: float = 0.22) -> Site:
     """The lightbox site: white open-fronted box around a marker-ringed turntable."""
     pos = np.asarray(position, dtype=np.float64)
-    return Site("scan", pos, props_world=place_parts(lightbox_parts(), translation(pos)),
-                plate_parts=turntable_parts(radius=turntable_radius))
+    return Site(
+        "scan",
+        pos,
+        props_world=place_parts(lightbox_parts(), translation(pos)),
+        plate_parts=turntable_parts(radius=turntable_radius),
+    )
 
 
 def inspection_site(position, *, turntable_radius: float = 0.22) -> Site:

@@ -23,15 +23,22 @@ DRIVERS = {
 
 _vec3 = {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3}
 _pos_num = {"type": "number", "exclusiveMinimum": 0}
-_resolution = {"type": "array", "items": {"type": "integer", "minimum": 1}, "minItems": 2,
-               "maxItems": 2}
+_resolution = {
+    "type": "array",
+    "items": {"type": "integer", "minimum": 1},
+    "minItems": 2,
+    "maxItems": 2,
+}
 _lens = {
     "type": "object",
     "required": ["fx", "fy", "cx", "cy"],
-    "properties": {"fx": _pos_num, "fy": _pos_num, "cx": {"type": "number"},
-                   "cy": {"type": "number"},
-                   "dist": {"type": "array", "items": {"type": "number"}, "minItems": 5,
-                            "maxItems": 5}},
+    "properties": {
+        "fx": _pos_num,
+        "fy": _pos_num,
+        "cx": {"type": "number"},
+        "cy": {"type": "number"},
+        "dist": {"type": "array", "items": {"type": "number"}, "minItems": 5, "maxItems": 5},
+    },
     "additionalProperties": False,
 }
 
@@ -40,9 +47,12 @@ def _device(kind: str, props: dict, required=()) -> dict:
     return {
         "type": "object",
         "required": ["name", "driver", *required],
-        "properties": {"name": {"type": "string", "minLength": 1},
-                       "driver": {"enum": DRIVERS[kind]},
-                       "port": {"type": "string"}, **props},
+        "properties": {
+            "name": {"type": "string", "minLength": 1},
+            "driver": {"enum": DRIVERS[kind]},
+            "port": {"type": "string"},
+            **props,
+        },
         "additionalProperties": False,
     }
 
@@ -56,16 +66,32 @@ SCHEMA = {
             "type": "object",
             "required": ["turntable", "stereo_cameras"],
             "properties": {
-                "turntable": _device("turntable", {
-                    "position": _vec3, "max_speed": _pos_num, "max_accel": _pos_num,
-                    "settle_time": {"type": "number", "minimum": 0},
-                    "repeatability_deg": {"type": "number", "minimum": 0},
-                    "ticks_per_rev": {"type": "integer", "minimum": 1}}),
-                "stereo_cameras": {"type": "array", "minItems": 1, "items": _device(
-                    "stereo_camera", {
-                        "serial": {"type": "integer"}, "resolution": _resolution,
-                        "baseline": _pos_num, "left": _lens, "right": _lens,
-                        "mount": {"type": "object"}})},
+                "turntable": _device(
+                    "turntable",
+                    {
+                        "position": _vec3,
+                        "max_speed": _pos_num,
+                        "max_accel": _pos_num,
+                        "settle_time": {"type": "number", "minimum": 0},
+                        "repeatability_deg": {"type": "number", "minimum": 0},
+                        "ticks_per_rev": {"type": "integer", "minimum": 1},
+                    },
+                ),
+                "stereo_cameras": {
+                    "type": "array",
+                    "minItems": 1,
+                    "items": _device(
+                        "stereo_camera",
+                        {
+                            "serial": {"type": "integer"},
+                            "resolution": _resolution,
+                            "baseline": _pos_num,
+                            "left": _lens,
+                            "right": _lens,
+                            "mount": {"type": "object"},
+                        },
+                    ),
+                },
                 "exposure": _pos_num,
             },
             "additionalProperties": False,
@@ -75,14 +101,30 @@ SCHEMA = {
             "required": ["turntable", "camera", "arm", "tool"],
             "properties": {
                 "turntable": {"$ref": "#/properties/scan/properties/turntable"},
-                "camera": _device("camera", {"resolution": _resolution, "intrinsics": _lens,
-                                             "mount": {"type": "object"}, "exposure": _pos_num}),
-                "arm": _device("arm", {"urdf": {"type": "string"}, "base_position": _vec3,
-                                       "base_yaw_deg": {"type": "number"},
-                                       "speed_scale": {"type": "number", "exclusiveMinimum": 0,
-                                                       "maximum": 1},
-                                       "max_accel": {"type": "array", "items": _pos_num,
-                                                     "minItems": 7, "maxItems": 7}}),
+                "camera": _device(
+                    "camera",
+                    {
+                        "resolution": _resolution,
+                        "intrinsics": _lens,
+                        "mount": {"type": "object"},
+                        "exposure": _pos_num,
+                    },
+                ),
+                "arm": _device(
+                    "arm",
+                    {
+                        "urdf": {"type": "string"},
+                        "base_position": _vec3,
+                        "base_yaw_deg": {"type": "number"},
+                        "speed_scale": {"type": "number", "exclusiveMinimum": 0, "maximum": 1},
+                        "max_accel": {
+                            "type": "array",
+                            "items": _pos_num,
+                            "minItems": 7,
+                            "maxItems": 7,
+                        },
+                    },
+                ),
                 "tool": _device("tool", {"geometry": {"type": "string"}}),
             },
             "additionalProperties": False,
@@ -107,8 +149,12 @@ class StationDevices:
     tool: Device | None
 
     def all(self) -> list[Device]:
-        devs = [self.scan_turntable, *self.stereo_cameras, self.inspection_turntable,
-                self.inspection_camera]
+        devs = [
+            self.scan_turntable,
+            *self.stereo_cameras,
+            self.inspection_turntable,
+            self.inspection_camera,
+        ]
         return devs + [d for d in (self.arm, self.tool) if d is not None]
 
     def __enter__(self):
@@ -128,26 +174,47 @@ def load_station_file(path: str | Path | None = None) -> Document:
 
 def _drivers(doc: Document) -> list[tuple[tuple, str, str]]:
     d = doc.data
-    out = [(("scan", "turntable"), d["scan"]["turntable"]["name"], d["scan"]["turntable"]["driver"])]
-    out += [(("scan", "stereo_cameras", i), c["name"], c["driver"])
-            for i, c in enumerate(d["scan"]["stereo_cameras"])]
-    out += [(("inspection", k), d["inspection"][k]["name"], d["inspection"][k]["driver"])
-            for k in ("turntable", "camera", "arm", "tool")]
+    out = [
+        (("scan", "turntable"), d["scan"]["turntable"]["name"], d["scan"]["turntable"]["driver"])
+    ]
+    out += [
+        (("scan", "stereo_cameras", i), c["name"], c["driver"])
+        for i, c in enumerate(d["scan"]["stereo_cameras"])
+    ]
+    out += [
+        (("inspection", k), d["inspection"][k]["name"], d["inspection"][k]["driver"])
+        for k in ("turntable", "camera", "arm", "tool")
+    ]
     return out
 
 
-def open_station(path: str | Path | None = None, *, plant: str | None = None,
-                 seed: int | None = None, with_arm: bool = True) -> StationDevices:
+def open_station(
+    path: str | Path | None = None,
+    *,
+    plant: str | None = None,
+    seed: int | None = None,
+    with_arm: bool = True,
+) -> StationDevices:
     """Devices for the station file at ``path`` (default: the simulated station)."""
     doc = load_station_file(path)
     drivers = _drivers(doc)
     real = [(p, n, drv) for p, n, drv in drivers if drv != "sim"]
     if real:
         p, name, drv = real[0]
-        raise ConfigError(doc.path, doc.line_of(p + ("driver",)), ".".join(map(str, p)) + ".driver",
-                          f"driver {drv!r} for {name!r} is not built yet; only 'sim' runs today")
+        raise ConfigError(
+            doc.path,
+            doc.line_of(p + ("driver",)),
+            ".".join(map(str, p)) + ".driver",
+            f"driver {drv!r} for {name!r} is not built yet; only 'sim' runs today",
+        )
     from sim.station import build_sim_station  # the one door from the controller into sim
 
     sim = build_sim_station(doc.data, plant_name=plant, seed=seed, with_arm=with_arm)
-    return StationDevices(sim.scan_turntable, list(sim.stereo_cameras), sim.inspection_turntable,
-                          sim.inspection_camera, sim.arm, sim.tool)
+    return StationDevices(
+        sim.scan_turntable,
+        list(sim.stereo_cameras),
+        sim.inspection_turntable,
+        sim.inspection_camera,
+        sim.arm,
+        sim.tool,
+    )

@@ -42,8 +42,12 @@ def _construct(node, path: tuple, lines: dict, src: Path):
         for k_node, v_node in node.value:
             key = _scalar(k_node)
             if key in out:
-                raise ConfigError(src, k_node.start_mark.line + 1, _dotted(path + (key,)),
-                                  "appears twice in the same mapping")
+                raise ConfigError(
+                    src,
+                    k_node.start_mark.line + 1,
+                    _dotted(path + (key,)),
+                    "appears twice in the same mapping",
+                )
             out[key] = _construct(v_node, path + (key,), lines, src)
         return out
     if isinstance(node, yaml.SequenceNode):
@@ -77,8 +81,9 @@ def load_yaml(path: str | Path, text: str | None = None) -> Document:
         node = yaml.compose(text, Loader=yaml.SafeLoader)
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
-        raise ConfigError(path, mark.line + 1 if mark else None, "",
-                          f"not valid YAML: {getattr(e, 'problem', e)}") from None
+        raise ConfigError(
+            path, mark.line + 1 if mark else None, "", f"not valid YAML: {getattr(e, 'problem', e)}"
+        ) from None
     if node is None:
         raise ConfigError(path, None, "", "the file is empty")
     lines: dict[tuple, int] = {}
@@ -88,8 +93,10 @@ def load_yaml(path: str | Path, text: str | None = None) -> Document:
 def validate(doc: Document, schema: dict) -> None:
     """Raise :class:`ConfigError` for the first (deepest, then earliest) schema violation."""
     validator = jsonschema.Draft202012Validator(schema)
-    errors = sorted(validator.iter_errors(doc.data),
-                    key=lambda e: (doc.line_of(tuple(e.absolute_path)) or 0, -len(e.absolute_path)))
+    errors = sorted(
+        validator.iter_errors(doc.data),
+        key=lambda e: (doc.line_of(tuple(e.absolute_path)) or 0, -len(e.absolute_path)),
+    )
     if not errors:
         return
     err = errors[0]

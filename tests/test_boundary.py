@@ -30,8 +30,12 @@ def _imports(tree: ast.AST) -> set[str]:
         elif isinstance(node, ast.Call):
             fn = node.func
             name = fn.attr if isinstance(fn, ast.Attribute) else getattr(fn, "id", "")
-            if name in ("import_module", "__import__") and node.args and isinstance(
-                    node.args[0], ast.Constant) and isinstance(node.args[0].value, str):
+            if (
+                name in ("import_module", "__import__")
+                and node.args
+                and isinstance(node.args[0], ast.Constant)
+                and isinstance(node.args[0].value, str)
+            ):
                 found.add(node.args[0].value)
     return found
 
@@ -39,10 +43,16 @@ def _imports(tree: ast.AST) -> set[str]:
 def violations(rel: str, source: str) -> list[str]:
     tree = ast.parse(source, filename=rel)
     allowed = ALLOWED_SIM_IMPORTS.get(rel, set())
-    bad = [f"{rel} imports {m}" for m in sorted(_imports(tree))
-           if (m == "sim" or m.startswith("sim.")) and m not in allowed]
-    bad += [f"{rel}:{n.lineno} reads .{n.attr}" for n in ast.walk(tree)
-            if isinstance(n, ast.Attribute) and n.attr in TRUTH_ATTRIBUTES]
+    bad = [
+        f"{rel} imports {m}"
+        for m in sorted(_imports(tree))
+        if (m == "sim" or m.startswith("sim.")) and m not in allowed
+    ]
+    bad += [
+        f"{rel}:{n.lineno} reads .{n.attr}"
+        for n in ast.walk(tree)
+        if isinstance(n, ast.Attribute) and n.attr in TRUTH_ATTRIBUTES
+    ]
     return bad
 
 
@@ -62,13 +72,16 @@ def test_there_is_controller_code_to_check():
     assert len(list(controller_files())) >= 3
 
 
-@pytest.mark.parametrize("source", [
-    "import sim.world\n",
-    "from sim.plants.model import Plant\n",
-    "from sim import world\n",
-    "import importlib\nimportlib.import_module('sim.world')\n",
-    "def f(t):\n    return t.world.plant\n",
-])
+@pytest.mark.parametrize(
+    "source",
+    [
+        "import sim.world\n",
+        "from sim.plants.model import Plant\n",
+        "from sim import world\n",
+        "import importlib\nimportlib.import_module('sim.world')\n",
+        "def f(t):\n    return t.world.plant\n",
+    ],
+)
 def test_the_checker_catches_violations(source):
     assert violations("plans/example.py", source)
 

@@ -16,8 +16,12 @@ from drivers.config_files import PROJECT_ROOT
 
 def machine() -> dict:
     """What the figures were measured on."""
-    info = {"platform": platform.platform(), "python": platform.python_version(),
-            "processor": platform.processor() or platform.machine(), "cpus": os.cpu_count()}
+    info = {
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "processor": platform.processor() or platform.machine(),
+        "cpus": os.cpu_count(),
+    }
     try:
         with open("/proc/cpuinfo") as f:
             for line in f:
@@ -36,10 +40,20 @@ def machine() -> dict:
 def commit() -> str:
     """The git commit the code ran at (with '+dirty' if the tree had changes)."""
     try:
-        rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=PROJECT_ROOT, capture_output=True,
-                             text=True, timeout=5).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                               cwd=PROJECT_ROOT, capture_output=True, text=True, timeout=5).stdout
+        rev = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=PROJECT_ROOT,
+            capture_output=True,
+            text=True,
+            timeout=5,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=PROJECT_ROOT,
+            capture_output=True,
+            text=True,
+            timeout=5,
+        ).stdout
         return (rev or "unknown") + ("+dirty" if dirty.strip() else "")
     except (OSError, subprocess.SubprocessError):
         return "unknown"
@@ -53,8 +67,13 @@ def format_table(rows: list[tuple[str, str]], title: str) -> str:
 
 
 def write_json(path: str | Path | None, name: str, settings: dict, figures: dict) -> dict:
-    doc = {"benchmark": name, "machine": machine(), "commit": commit(), "settings": settings,
-           "figures": figures}
+    doc = {
+        "benchmark": name,
+        "machine": machine(),
+        "commit": commit(),
+        "settings": settings,
+        "figures": figures,
+    }
     if path:
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         Path(path).write_text(json.dumps(doc, indent=2))

@@ -9,8 +9,15 @@ from sim.scan_render import render_scan
 from sim.station import build_sim_station
 
 
-def run(station_cfg: dict, *, plant: str = "pepper-1", stops: int = 24,
-        resolution: tuple[int, int] = (640, 360), json_path=None, progress: bool = True) -> dict:
+def run(
+    station_cfg: dict,
+    *,
+    plant: str = "pepper-1",
+    stops: int = 24,
+    resolution: tuple[int, int] = (640, 360),
+    json_path=None,
+    progress: bool = True,
+) -> dict:
     cfg = _with_resolution(station_cfg, resolution)
     t0 = time.perf_counter()
     station = build_sim_station(cfg, plant_name=plant, with_arm=False)
@@ -32,17 +39,26 @@ def run(station_cfg: dict, *, plant: str = "pepper-1", stops: int = 24,
         "target_render_seconds": 60.0,
         "target_marker_detection_rate": 0.95,
     }
-    settings = {"plant": plant, "stops": stops, "eyes": len(station.scan_eyes()),
-                "resolution": list(resolution), "triangles_plant": sum(
-                    len(c.mesh.faces) for c in station.world.plant.components)}
-    rows = [("plant", plant), ("views", f"{n} ({stops} stops × {len(station.scan_eyes())} eyes)"),
-            ("resolution", f"{resolution[0]}×{resolution[1]}"),
-            ("render time", f"{scan.render_seconds:.1f} s  (target ≤ 60 s)"),
-            ("per view", f"{1000 * scan.render_seconds / n:.0f} ms"),
-            ("station build", f"{build_s:.2f} s"),
-            ("markers found / visible", f"{found} / {visible}  "
-             f"({100 * found / max(visible, 1):.1f} %, target ≥ 95 %)"),
-            ("scan time on the station", f"{scan.sim_seconds:.0f} s (simulated clock)")]
+    settings = {
+        "plant": plant,
+        "stops": stops,
+        "eyes": len(station.scan_eyes()),
+        "resolution": list(resolution),
+        "triangles_plant": sum(len(c.mesh.faces) for c in station.world.plant.components),
+    }
+    rows = [
+        ("plant", plant),
+        ("views", f"{n} ({stops} stops × {len(station.scan_eyes())} eyes)"),
+        ("resolution", f"{resolution[0]}×{resolution[1]}"),
+        ("render time", f"{scan.render_seconds:.1f} s  (target ≤ 60 s)"),
+        ("per view", f"{1000 * scan.render_seconds / n:.0f} ms"),
+        ("station build", f"{build_s:.2f} s"),
+        (
+            "markers found / visible",
+            f"{found} / {visible}  ({100 * found / max(visible, 1):.1f} %, target ≥ 95 %)",
+        ),
+        ("scan time on the station", f"{scan.sim_seconds:.0f} s (simulated clock)"),
+    ]
     print(format_table(rows, "bench render"))
     return write_json(json_path, "render", settings, figures)
 

@@ -50,7 +50,8 @@ def test_turntable_motion_takes_simulated_time(station):
     t0 = clock.now()
     tt.rotate_by(np.deg2rad(15))
     assert clock.now() - t0 == pytest.approx(
-        trapezoid_duration(np.deg2rad(15), tt.max_speed, tt.max_accel) + tt.settle_time, rel=1e-6)
+        trapezoid_duration(np.deg2rad(15), tt.max_speed, tt.max_accel) + tt.settle_time, rel=1e-6
+    )
 
 
 def test_interlock_refuses_motion_before_it_leaves_the_driver(station):
@@ -118,15 +119,23 @@ def test_capture_sees_the_plant(station):
     assert left.image.dtype == np.uint8
 
 
-@pytest.mark.parametrize("mutate, message", [
-    (lambda c: c["scan"]["stereo_cameras"][0]["mount"].update(look_at=[0.0, -2.0, 0.17]),
-     "looks away"),
-    (lambda c: c["scan"]["stereo_cameras"][0].update(resolution=[-640, 360]), "positive"),
-    (lambda c: c["scan"]["stereo_cameras"][0]["mount"].update(left_eye=[0.0, 0.0, 0.17],
-                                                               look_at=[0.0, 0.0, 0.17]),
-     "look_at equals"),
-    (lambda c: c["scan"]["stereo_cameras"][0].pop("baseline"), "baseline"),
-])
+@pytest.mark.parametrize(
+    "mutate, message",
+    [
+        (
+            lambda c: c["scan"]["stereo_cameras"][0]["mount"].update(look_at=[0.0, -2.0, 0.17]),
+            "looks away",
+        ),
+        (lambda c: c["scan"]["stereo_cameras"][0].update(resolution=[-640, 360]), "positive"),
+        (
+            lambda c: c["scan"]["stereo_cameras"][0]["mount"].update(
+                left_eye=[0.0, 0.0, 0.17], look_at=[0.0, 0.0, 0.17]
+            ),
+            "look_at equals",
+        ),
+        (lambda c: c["scan"]["stereo_cameras"][0].pop("baseline"), "baseline"),
+    ],
+)
 def test_bad_station_descriptions_get_clear_errors(cfg, mutate, message):
     bad = copy.deepcopy(cfg)
     mutate(bad)

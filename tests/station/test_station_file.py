@@ -21,14 +21,26 @@ def test_default_station_is_valid_and_all_sim():
     assert doc.data["scan"]["turntable"]["driver"] == "sim"
 
 
-@pytest.mark.parametrize("old, new, field, expect", [
-    ("driver: sim\n    position", "driver: simm\n    position", "scan.turntable.driver", "one of"),
-    ("max_speed: 1.0  ", "max_speed: -1.0 ", "scan.turntable.max_speed", "out of range"),
-    ("resolution: [640, 360]       # per eye, width × height", "resolution: [640]", "resolution",
-     "minItems"),
-    ("baseline: 0.120              # m", "baseline: wide", "baseline", "expected number"),
-    ("  exposure: 0.010", "  exposur: 0.010", "scan", "unknown field 'exposur'"),
-])
+@pytest.mark.parametrize(
+    "old, new, field, expect",
+    [
+        (
+            "driver: sim\n    position",
+            "driver: simm\n    position",
+            "scan.turntable.driver",
+            "one of",
+        ),
+        ("max_speed: 1.0  ", "max_speed: -1.0 ", "scan.turntable.max_speed", "out of range"),
+        (
+            "resolution: [640, 360]       # per eye, width × height",
+            "resolution: [640]",
+            "resolution",
+            "minItems",
+        ),
+        ("baseline: 0.120              # m", "baseline: wide", "baseline", "expected number"),
+        ("  exposure: 0.010", "  exposur: 0.010", "scan", "unknown field 'exposur'"),
+    ],
+)
 def test_bad_fields_name_file_line_and_field(tmp_path, old, new, field, expect):
     assert old in GOOD
     p = _write(tmp_path, GOOD.replace(old, new, 1))
@@ -37,8 +49,9 @@ def test_bad_fields_name_file_line_and_field(tmp_path, old, new, field, expect):
     msg = str(e.value)
     assert str(p) in msg and field in msg and expect in msg
     assert e.value.line is not None
-    assert new.split(":")[0].strip() in p.read_text().splitlines()[e.value.line - 1] or \
-        e.value.field.startswith("scan")
+    assert new.split(":")[0].strip() in p.read_text().splitlines()[
+        e.value.line - 1
+    ] or e.value.field.startswith("scan")
 
 
 def test_broken_yaml_and_missing_file(tmp_path):
@@ -49,8 +62,11 @@ def test_broken_yaml_and_missing_file(tmp_path):
 
 
 def test_real_driver_not_built_yet_is_a_clear_error(tmp_path):
-    text = GOOD.replace("driver: sim\n    position: [0.0, 0.0, 0.0]",
-                        "driver: modbus\n    position: [0.0, 0.0, 0.0]", 1)
+    text = GOOD.replace(
+        "driver: sim\n    position: [0.0, 0.0, 0.0]",
+        "driver: modbus\n    position: [0.0, 0.0, 0.0]",
+        1,
+    )
     with pytest.raises(ConfigError, match="'modbus'.*not built yet"):
         open_station(_write(tmp_path, text))
 
