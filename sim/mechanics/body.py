@@ -136,15 +136,14 @@ class LeafBody:
         return inside & self.valid[cell], cell, g, (t * n).sum(1), np.linalg.norm(t, axis=1)
 
     def at_edge(self, X: np.ndarray, d: float):
-        """Which points lie within the edge margin of the tip or a side (not of the base), and
-        their across-blade coordinate v (which side of the midline they are on)."""
+        """Per point: within the edge margin of the tip, of a side (the base does not count),
+        and the across-blade coordinate v (which side of the midline it is on)."""
         q = (X - self.p) @ (self.rotation(d) @ self.F) + self.qp
         i = np.clip(np.floor((q[:, 0] - self.u0) / self.h).astype(int), 0, self.nu - 1)
         j = np.clip(np.floor((q[:, 1] - self.v0) / self.h).astype(int), 0, self.nv - 1)
         m = self.margin
-        edge = (q[:, 0] > self.u_tip[j] - m) | (q[:, 1] < self.v_lo[i] + m) \
-            | (q[:, 1] > self.v_hi[i] - m)
-        return edge, q[:, 1]
+        side = (q[:, 1] < self.v_lo[i] + m) | (q[:, 1] > self.v_hi[i] - m)
+        return q[:, 0] > self.u_tip[j] - m, side, q[:, 1]
 
     def normal_at(self, cell: int, d: float) -> np.ndarray:
         """The blade's top normal at ``cell``, plant frame, leaf turned by ``d``."""

@@ -184,7 +184,7 @@ class LeafMechanics:
             events=ev, broken=[ids[k] for k in np.nonzero(self._broken)[0]])
 
     def _off_edge(self, k: int, h: _ToolHit, d: float) -> bool:
-        """Whether the tool holds leaf ``k`` only at its tip or at one side edge.
+        """Whether the tool holds leaf ``k`` only by its edge: at the tip or at one side.
 
         The support is every tool point within ``support_tol`` of touching; a leaf resting on
         the ring by both side edges (a ring wider than a leaf with curled-down margins) is held.
@@ -193,8 +193,10 @@ class LeafMechanics:
         clear = sides * (h.g + h.gd * (d - h.ref)) - self._rad
         sup = (sides != 0) & (clear <= self.params.support_tol)
         sup[h.binding(d)] = True
-        edge, v = self._leaves[k].at_edge(self._X[sup], d)
-        return bool(edge.all() and not ((v > 0).any() and (v < 0).any()))
+        tip, side, v = self._leaves[k].at_edge(self._X[sup], d)
+        if not (tip | side).all():
+            return False
+        return bool(tip.any() or not ((v > 0).any() and (v < 0).any()))
 
     def _centres(self, d: np.ndarray) -> np.ndarray:
         """Blade bounding-sphere centres with the leaves deflected by ``d`` (Rodrigues)."""

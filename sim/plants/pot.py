@@ -58,12 +58,13 @@ def soil_mesh(pot: PotSpec, rng: np.random.Generator, segments: int = 72) -> Mes
 def pot_marker(pot: PotSpec, marker_id: int = 20, size: float = 0.03,
                dictionary: str = "DICT_4X4_50") -> MarkerSpec:
     """The plant's tag on the pot's −y side at 55 % of its height, face out (+z = −y of W),
-    x horizontal, y down; 3 mm clear of the wall at the tag's widest (top) edge."""
+    printed upright (cv2.aruco frame: x to a viewer's right = +x of W, y up = +z of W);
+    3 mm clear of the wall at the tag's widest (top) edge."""
     zc = 0.55 * pot.height
     r = float(outer_radius(pot, zc + 0.5 * size))
     T = np.eye(4)
-    T[:3, 0] = [-1.0, 0.0, 0.0]
-    T[:3, 1] = [0.0, 0.0, -1.0]
+    T[:3, 0] = [1.0, 0.0, 0.0]
+    T[:3, 1] = [0.0, 0.0, 1.0]
     T[:3, 2] = [0.0, -1.0, 0.0]
     T[:3, 3] = [0.0, -(r + MARKER_GAP), zc]
     return MarkerSpec(dictionary, marker_id, size, T)

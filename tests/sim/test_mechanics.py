@@ -20,8 +20,11 @@ PETIOLE, LENGTH, WIDTH = 0.03, 0.12, 0.05  # blade from r = 0.03 to 0.15 m off t
 TUBE, RC = 0.004, 0.029  # tube radius, ring centre-line radius (defaults)
 
 
-def _leaf(cid, z, azimuth=0.0, break_deg=75.0, nu=25, nv=20):
-    """Blade and petiole meshes and truth of a flat horizontal leaf hinged on the z axis."""
+def _leaf(cid, z, azimuth=0.0, break_deg=75.0, width=WIDTH, curl=0.0, nu=25, nv=20):
+    """Blade and petiole meshes and truth of a horizontal leaf hinged on the z axis.
+
+    The blade is flat, or with ``curl`` > 0 its margins droop by up to ``curl`` metres.
+    """
     u_dir = np.array([math.cos(azimuth), math.sin(azimuth), 0.0])
     side = np.cross([0.0, 0.0, 1.0], u_dir)
     hinge = np.array([0.0, 0.0, z])
@@ -29,9 +32,11 @@ def _leaf(cid, z, azimuth=0.0, break_deg=75.0, nu=25, nv=20):
     u = np.linspace(0.0, LENGTH, nu)
     v = np.linspace(-1.0, 1.0, nv)
     uu, vv = np.meshgrid(u, v, indexing="ij")
-    half = 0.5 * WIDTH * np.sqrt(np.clip(1 - (2 * uu / LENGTH - 1) ** 2, 0, 1))
+    half = 0.5 * width * np.sqrt(np.clip(1 - (2 * uu / LENGTH - 1) ** 2, 0, 1))
     ww = vv * half
-    verts = base + uu.reshape(-1, 1) * u_dir + ww.reshape(-1, 1) * side
+    droop = -curl * (2 * ww / width) ** 2
+    verts = base + uu.reshape(-1, 1) * u_dir + ww.reshape(-1, 1) * side \
+        + droop.reshape(-1, 1) * [0.0, 0.0, 1.0]
     faces = []
     for i in range(nu - 1):
         for j in range(nv - 1):
@@ -43,7 +48,7 @@ def _leaf(cid, z, azimuth=0.0, break_deg=75.0, nu=25, nv=20):
         leaf_id=cid, index=0, petiole_id=cid + 1, attachment=hinge,
         hinge_axis=np.cross(u_dir, [0.0, 0.0, 1.0]), blade_base=base,
         centroid=blade.area_weighted_centroid(), normal=np.array([0.0, 0.0, 1.0]),
-        principal_axis=u_dir, length=LENGTH, width=WIDTH, area=blade.area(), height=z,
+        principal_axis=u_dir, length=LENGTH, width=width, area=blade.area(), height=z,
         shape="elliptic", break_angle=math.radians(break_deg))
     comps = [Component(cid, ComponentKind.LEAF, f"leaf{cid}", blade, Material("leaf"), cid),
              Component(cid + 1, ComponentKind.PETIOLE, f"pet{cid}", pet, Material(), cid)]
@@ -212,3 +217,17 @@ def test_contact_at_the_tip_slips_off_the_edge():
     slips = [e for e in mech.events if e.kind == "slip"]
     assert [(e.leaf_id, e.reason) for e in slips] == [(10, "edge")]
     assert mech.deflection(10) == 0.0
+
+
+def test_ring_wider_than_the_leaf_holds_it_by_both_margins():
+    # margins curled 6 mm down: the ring's sides touch them first, on both sides of the midrib
+    plant = _plant({"z": 0.20, "width": 0.062, "curl": 0.006})
+    mech = LeafMechanics(plant)
+    _lift(mech, 0.05, 0.02)
+    assert not [e for e in mech.events if e.kind == "slip"]
+    assert mech.deflection(10) > math.radians(10)
+    # held by one margin only (ring shifted sideways), the leaf slides off that edge
+    one = LeafMechanics(plant)
+    x, y = 0.05 + RC, 0.031 - RC
+    _path(one, [x, y, 0.19], [x, y, 0.215])
+    assert [(e.kind, e.reason) for e in one.events if e.kind == "slip"] == [("slip", "edge")]

@@ -233,7 +233,7 @@ def test_pot_marker(plants, name):
     np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
     assert np.linalg.det(R) == pytest.approx(1.0)
     np.testing.assert_allclose(R[:, 2], [0, -1, 0], atol=1e-12)  # face out along −y
-    np.testing.assert_allclose(R[:, 1], [0, 0, -1], atol=1e-12)  # y down
+    np.testing.assert_allclose(R[:, 1], [0, 0, 1], atol=1e-12)  # printed upright: y up
     assert R[2, 0] == 0.0  # x horizontal
     assert c[2] == pytest.approx(0.55 * p.pot.height)
     s = m.size / 2
