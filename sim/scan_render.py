@@ -151,7 +151,8 @@ def write_scan(scan: ScanRender, station: SimStation, out: Path) -> Path:
     return sheet_path
 
 
-def scan_contact_sheet(scan: ScanRender, stops_shown: int = 6, max_width: int = 1600) -> np.ndarray:
+def scan_contact_sheet(scan: ScanRender, stops_shown: int = 6, max_width: int = 1600,
+                       columns: int | None = None) -> np.ndarray:
     """A few stops × every eye, each image turned upright (the ZEDs stand on their side)."""
     n_stops = 1 + max(v.stop for v in scan.views)
     shown = sorted({round(i * n_stops / stops_shown) % n_stops for i in range(stops_shown)})
@@ -163,4 +164,5 @@ def scan_contact_sheet(scan: ScanRender, stops_shown: int = 6, max_width: int = 
             v = by_key[(k, e)]
             images.append(np.ascontiguousarray(np.rot90(v.image, 1)))
             labels.append(f"{e} {np.rad2deg(v.angle_commanded):.0f} deg")
-    return contact_sheet(images, labels, columns=len(eyes) * 2, max_width=max_width)
+    columns = columns or len(eyes) * (2 if len(shown) % 2 == 0 else 1)
+    return contact_sheet(images, labels, columns=columns, max_width=max_width)

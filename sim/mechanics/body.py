@@ -53,6 +53,8 @@ class LeafBody:
         self.F = np.stack([u, np.cross(w, u), w], axis=1)  # blade frame axes, plant frame
         self.o = blade.area_weighted_centroid()
         self.qp, self.qa = (self.p - self.o) @ self.F, a @ self.F  # hinge in the blade frame
+        x, y, z = self.qa
+        self._Kq = np.array([[0, -z, y], [z, 0, -x], [-y, x, 0]])  # row v @ Kq = v × qa
         lo, hi = V.min(0), V.max(0)
         self.c0 = 0.5 * (lo + hi)
         self.rho = float(np.linalg.norm(V - self.c0, axis=1).max())
@@ -121,19 +123,23 @@ class LeafBody:
         """Plant-frame points against the blade turned by ``d``.
 
         Returns the footprint flag, grid cell, signed distance ``g`` above the blade's local
-        tangent plane (+ = top side), ``dg/dδ`` (how it changes as the leaf turns) and the
-        point's distance from the hinge axis (its lever).
+        tangent plane (+ = top side), the point's distance from the hinge axis (its lever) and
+        ``P``, ``Q``: turning the leaf a further Δ makes ``g(Δ) = g - P + P cos Δ + Q sin Δ``
+        (the point circles the axis relative to the blade), so ``Q`` is dg/dδ.
         """
-        q = (X - self.p) @ (self.rotation(d) @ self.F) + self.qp  # the point, leaf turned back
+        v = (X - self.p) @ (self.rotation(d) @ self.F)  # from the hinge, leaf turned back
+        q = v + self.qp
         i = np.floor((q[:, 0] - self.u0) / self.h).astype(int)
         j = np.floor((q[:, 1] - self.v0) / self.h).astype(int)
         inside = (i >= 0) & (i < self.nu) & (j >= 0) & (j < self.nv)
         cell = np.minimum(np.maximum(i, 0), self.nu - 1) * self.nv \
             + np.minimum(np.maximum(j, 0), self.nv - 1)
         n = self.normal[cell]
-        g = ((q - self.mean[cell]) * n).sum(1)
-        t = np.cross(q - self.qp, self.qa)  # dq/dδ: the point's motion relative to the blade
-        return inside & self.valid[cell], cell, g, (t * n).sum(1), np.linalg.norm(t, axis=1)
+        g = np.einsum("ij,ij->i", q - self.mean[cell], n)
+        t = v @ self._Kq  # v × axis = dq/dδ, the point's motion relative to the blade
+        lever = np.sqrt(np.einsum("ij,ij->i", t, t))
+        P = np.einsum("ij,ij->i", v, n) - (v @ self.qa) * (n @ self.qa)  # (v ⊥ axis)·n
+        return inside & self.valid[cell], cell, g, lever, P, np.einsum("ij,ij->i", t, n)
 
     def at_edge(self, X: np.ndarray, d: float):
         """Per point: within the edge margin of the tip, of a side (the base does not count),

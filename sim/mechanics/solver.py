@@ -18,12 +18,12 @@ from sim.plants.model import Component, Plant
 
 _EPS = 1e-9
 _INF = math.inf
-_RELINEARIZE = math.radians(1.0)  # re-probe the tool when a leaf turns further than this
+_REPROBE = math.radians(1.0)  # re-probe the tool when a leaf turns further than this
 
 
 @dataclass
 class _ToolHit:
-    """The tool's bounds on one leaf, linearised about the deflection ``ref``."""
+    """The tool's bounds on one leaf, probed at the deflection ``ref``."""
 
     ref: float
     lower: float
@@ -40,17 +40,25 @@ class _ToolHit:
         return self.i_lo if abs(d - self.lower) <= abs(d - self.upper) else self.i_up
 
 
-def _bounds(sides, g, gd, lever, rad, ref, min_cos):
-    """δ bounds keeping every sided point ``rad`` clear on its side (linear in δ about ref).
+def _bounds(sides, g, lever, P, Q, rad, ref, min_cos):
+    """δ bounds keeping every sided point ``rad`` clear on its side of its blade cell's plane.
 
-    A point whose motion relative to the blade is nearly tangential (|dg/dδ| < min_cos·lever)
-    cannot be pushed away by turning the leaf: it slides along it and sets no bound.
+    Exact for a plane: the point circles the hinge relative to the blade, so the bound is where
+    ``g - P + P cos Δ + Q sin Δ`` reaches ±rad.  A point moving nearly tangentially to the blade
+    (|Q| < min_cos·lever), or whose circle never reaches the offset plane, sets no bound: turning
+    the leaf cannot push it away, it slides along.
     """
-    need = np.where(sides < 0, -rad - g, rad - g)
-    push = (sides != 0) & (np.abs(gd) > min_cos * lever)
-    step = np.where(push, need / np.where(push, gd, 1.0), 0.0)
-    lo = np.where(push & (sides * gd > 0), ref + step, -_INF)
-    up = np.where(push & (sides * gd < 0), ref + step, _INF)
+    T = np.where(sides < 0, -rad, rad)
+    R = np.hypot(P, Q)
+    c = (T - g + P) / np.maximum(R, 1e-12)
+    push = (sides != 0) & (np.abs(Q) > min_cos * lever) & (np.abs(c) <= 1)
+    phi, al = np.arctan2(Q, P), np.arccos(np.clip(c, -1, 1))
+    lower = sides * Q > 0  # turning the leaf up (+δ) moves it away from this point
+    # the crossing where g falls through T (φ + α) or rises through it (φ - α)
+    falls = lower == (sides < 0)
+    step = (np.where(falls, phi + al, phi - al) + np.pi) % (2 * np.pi) - np.pi
+    lo = np.where(push & lower, ref + step, -_INF)
+    up = np.where(push & ~lower, ref + step, _INF)
     return lo, up
 
 
@@ -217,7 +225,7 @@ class LeafMechanics:
         hits = {}
         for k in np.nonzero(near_leaf & ~self._released)[0]:
             lf, sides = self._leaves[k], self._tool_sides[k]
-            foot, cell, g, gd, lever = lf.probe(X, d0[k])
+            foot, cell, g, lever, P, Q = lf.probe(X, d0[k])
             m = foot & (sides == 0)
             if m.any():
                 g_prev = lf.probe(Xp, d0[k])[2]
@@ -226,30 +234,30 @@ class LeafMechanics:
                               g_prev, g)
             sides[(sides != 0) & (~foot | (sides * g > rad + prm.release_margin))] = 0
             if sides.any():
-                hits[k] = self._hit(sides, d0[k], cell, g, gd, lever)
+                hits[k] = self._hit(sides, d0[k], cell, g, lever, P, Q)
         return hits
 
-    def _hit(self, sides, ref, cell, g, gd, lever) -> _ToolHit:
-        lo, up = _bounds(sides, g, gd, lever, self._rad, ref, self.params.min_push_cos)
+    def _hit(self, sides, ref, cell, g, lever, P, Q) -> _ToolHit:
+        lo, up = _bounds(sides, g, lever, P, Q, self._rad, ref, self.params.min_push_cos)
         i_lo, i_up = int(np.argmax(lo)), int(np.argmin(up))
-        return _ToolHit(ref, float(lo[i_lo]), float(up[i_up]), i_lo, i_up, cell, g, gd, lever)
+        return _ToolHit(ref, float(lo[i_lo]), float(up[i_up]), i_lo, i_up, cell, g, Q, lever)
 
     def _reprobe(self, k: int, d: float) -> _ToolHit:
-        """The tool's bounds on leaf ``k`` linearised again about ``d`` (sides kept)."""
-        _, cell, g, gd, lever = self._leaves[k].probe(self._X, d)
-        return self._hit(self._tool_sides[k], d, cell, g, gd, lever)
+        """The tool's bounds on leaf ``k`` probed again about ``d`` (sides kept)."""
+        _, cell, g, lever, P, Q = self._leaves[k].probe(self._X, d)
+        return self._hit(self._tool_sides[k], d, cell, g, lever, P, Q)
 
     def _rearm(self, X, d) -> None:
         """A leaf that slipped feels the tool again once the tool is clear of it."""
         for k in np.nonzero(self._released)[0]:
-            foot, _, g, _, _ = self._leaves[k].probe(X, d[k])
+            foot, _, g, _, _, _ = self._leaves[k].probe(X, d[k])
             if not np.any(foot & (np.abs(g) < self._rad + self.params.near_margin)):
                 self._released[k] = False
 
     def _pair(self, k: int, j: int, d, d0, Y) -> tuple[float, float]:
         """Bounds on leaf ``k`` from the blade points ``Y`` of deflected leaf ``j``."""
         prm, lf, c = self.params, self._leaves[k], self.params.leaf_clearance
-        foot, _, g, gd, lever = lf.probe(Y, d[k])
+        foot, _, g, lever, P, Q = lf.probe(Y, d[k])
         sides = self._leaf_sides.get((k, j))
         if sides is None:
             if not foot.any():
@@ -268,7 +276,7 @@ class LeafMechanics:
             self._leaf_sides.pop((k, j), None)
             return -_INF, _INF
         self._leaf_sides[(k, j)] = sides
-        lo, up = _bounds(sides, g, gd, lever, c, d[k], prm.min_push_cos)
+        lo, up = _bounds(sides, g, lever, P, Q, c, d[k], prm.min_push_cos)
         return float(lo.max()), float(up.min())
 
     def _solve(self, d0: np.ndarray, hits: dict[int, _ToolHit]):
@@ -310,8 +318,8 @@ class LeafMechanics:
                     src = s_lo if x == lo else (s_up if x == up else -1)
                 elif prio[s_lo] != prio[s_up]:  # pinched between leaves: the stronger push wins
                     x, src = (lo, s_lo) if prio[s_lo] < prio[s_up] else (up, s_up)
-                else:
-                    x, src = min(max(d0[k], up), lo), s_lo
+                else:  # straddled by one leaf (or equals): keep to the nearer bound
+                    x, src = (lo, s_lo) if abs(lo - d[k]) <= abs(up - d[k]) else (up, s_up)
                 x, tb = self._apply_tool(k, x, target[k], hits)
                 prio[k] = 0 if tb else (prio[src] + 1 if src >= 0 else _INF)
                 change = max(change, abs(x - d[k]))
@@ -327,7 +335,7 @@ class LeafMechanics:
     def _apply_tool(self, k: int, x: float, target: float, hits) -> tuple[float, bool]:
         """Clip ``x`` into the tool's bounds on leaf ``k`` (the tool wins over leaves)."""
         h, x_leaf = hits.get(k), x
-        for _ in range(4):  # re-linearise while the answer moves far from the probe
+        for _ in range(4):  # probe again while the answer moves far (other blade cells)
             if h is None:
                 return x, False
             if h.lower > h.upper:  # caught between tool points: split the difference
@@ -338,7 +346,7 @@ class LeafMechanics:
                 x, tb = h.upper, True
             else:
                 x, tb = x_leaf, False
-            if abs(x - h.ref) <= _RELINEARIZE:
+            if abs(x - h.ref) <= _REPROBE:
                 break
             h = hits[k] = self._reprobe(k, x)
         return x, tb

@@ -30,7 +30,7 @@ class MechanicsParams:
     leaf_samples: int = 64  # blade points a deflected leaf pushes its neighbours with
     grid_cells: int = 40  # height-field cells along the blade's longer extent
     max_iterations: int = 12
-    tol: float = 1e-7  # rad, fixed-point convergence
+    tol: float = 1e-5  # rad, fixed-point convergence (1 µm at a 10 cm lever)
 
 
 @dataclass(frozen=True)
