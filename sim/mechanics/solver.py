@@ -286,6 +286,7 @@ class LeafMechanics:
         target = np.where(self._broken, d0, 0.0)  # a broken leaf has no restoring torque
         margin = prm.release_margin + prm.leaf_clearance
         reach = (self._rho + margin)[:, None]
+        last = _INF
         for _ in range(prm.max_iterations):
             movers = np.nonzero(np.abs(d) > _EPS)[0]
             active = set(hits) | set(np.nonzero(d0 != 0)[0]) | set(movers)
@@ -327,8 +328,10 @@ class LeafMechanics:
                     d[k] = x
                     pts.pop(k, None)
                 bind[k] = tb
-            if change < prm.tol:
+            # done, or creeping (tangled leaves): let the next steps carry on from here
+            if change < prm.tol or (change < 100 * prm.tol and change > 0.7 * last):
                 break
+            last = change
         self._prio = prio
         return d, bind
 
