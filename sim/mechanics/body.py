@@ -166,7 +166,8 @@ def tool_samples(prm: MechanicsParams):
     phi = 2 * np.pi * np.arange(prm.ring_samples) / prm.ring_samples
     ring = np.stack([rc * np.cos(phi), rc * np.sin(phi), 0 * phi], 1)
     m = max(2, math.ceil(prm.handle_length / prm.handle_spacing) + 1)
-    hx = np.linspace(rc + prm.tube_radius, rc + prm.tube_radius + prm.handle_length, m)
+    # the handle runs from the ring back to the flange along TCP −x (config/robots/ring_tool.yaml)
+    hx = -np.linspace(rc + prm.tube_radius, rc + prm.tube_radius + prm.handle_length, m)
     handle = np.stack([hx, 0 * hx, 0 * hx], 1)
     rad = np.r_[np.full(len(ring), prm.tube_radius), np.full(m, prm.handle_radius)]
     return np.vstack([ring, handle]), rad, np.r_[np.ones(len(ring), bool), np.zeros(m, bool)]

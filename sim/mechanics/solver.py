@@ -62,11 +62,21 @@ def _bounds(sides, g, lever, P, Q, rad, ref, min_cos):
     return lo, up
 
 
-def _assign_sides(sides, new, g_prev, g):
-    """Give newly near pusher points the side they came from (+1 above, -1 below)."""
-    sg = np.sign(g_prev[new])
-    sg = np.where(sg == 0, np.sign(g[new]), sg)
-    sides[new] = np.where(sg == 0, -1, sg)
+def _update_sides(sides, foot, g, foot_p, g_p, rad, prm: MechanicsParams) -> None:
+    """Side memory of pusher points on one blade, updated in place (+1 above, -1 below).
+
+    A point coming near the blade takes the side it came from: where it was at the previous
+    step, if it was beside the blade then, else where it is (a jump, or an entry over the edge).
+    One that went through the blade within the step counts too.  Points that leave the
+    footprint or get ``release_margin`` clear are forgotten.
+    """
+    m = foot & (sides == 0)
+    if m.any():
+        came = foot_p & (np.abs(g_p) < rad + prm.release_margin)
+        sg = np.where(came & (g_p != 0), np.sign(g_p), np.sign(g))
+        new = m & ((np.abs(g) < rad + prm.near_margin) | (came & (sg != np.sign(g))))
+        sides[new] = np.where(sg[new] == 0, -1, sg[new])
+    sides[(sides != 0) & (~foot | (sides * g > rad + prm.release_margin))] = 0
 
 
 class LeafMechanics:
@@ -100,7 +110,7 @@ class LeafMechanics:
         self._tool_sides = np.zeros((n, len(self._tool)), np.int8)
         self._leaf_sides: dict[tuple[int, int], np.ndarray] = {}
         self._X = self._X_prev = None
-        self._prev_cache: dict[tuple[int, int], np.ndarray] = {}
+        self._prev_cache: dict[tuple[int, int], tuple] = {}
         self._events: list[MechanicsEvent] = []
 
     # -- queries ---------------------------------------------------------------------------
@@ -226,13 +236,11 @@ class LeafMechanics:
         for k in np.nonzero(near_leaf & ~self._released)[0]:
             lf, sides = self._leaves[k], self._tool_sides[k]
             foot, cell, g, lever, P, Q = lf.probe(X, d0[k])
-            m = foot & (sides == 0)
-            if m.any():
-                g_prev = lf.probe(Xp, d0[k])[2]
-                crossed = np.sign(g_prev) != np.sign(g)
-                _assign_sides(sides, m & ((np.abs(g) < rad + prm.near_margin) | crossed),
-                              g_prev, g)
-            sides[(sides != 0) & (~foot | (sides * g > rad + prm.release_margin))] = 0
+            if (foot & (sides == 0)).any():
+                foot_p, _, g_p = lf.probe(Xp, d0[k])[:3]
+                _update_sides(sides, foot, g, foot_p, g_p, rad, prm)
+            else:
+                _update_sides(sides, foot, g, foot, g, rad, prm)
             if sides.any():
                 hits[k] = self._hit(sides, d0[k], cell, g, lever, P, Q)
         return hits
@@ -263,15 +271,14 @@ class LeafMechanics:
             if not foot.any():
                 return -_INF, _INF
             sides = np.zeros(len(Y), np.int8)
-        m = foot & (sides == 0)
-        if m.any():
-            g_prev = self._prev_cache.get((k, j))
-            if g_prev is None:
-                g_prev = lf.probe(self._leaves[j].points(d0[j]), d0[k])[2]
-                self._prev_cache[(k, j)] = g_prev
-            crossed = np.sign(g_prev) != np.sign(g)
-            _assign_sides(sides, m & ((np.abs(g) < c + prm.near_margin) | crossed), g_prev, g)
-        sides[(sides != 0) & (~foot | (sides * g > c + prm.release_margin))] = 0
+        if (foot & (sides == 0)).any():
+            prev = self._prev_cache.get((k, j))
+            if prev is None:
+                prev = self._prev_cache[(k, j)] = \
+                    lf.probe(self._leaves[j].points(d0[j]), d0[k])[:3]
+            _update_sides(sides, foot, g, prev[0], prev[2], c, prm)
+        else:
+            _update_sides(sides, foot, g, foot, g, c, prm)
         if not sides.any():
             self._leaf_sides.pop((k, j), None)
             return -_INF, _INF

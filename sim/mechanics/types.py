@@ -15,7 +15,7 @@ class MechanicsParams:
     ring_radius: float = 0.025  # inner (hole) radius of the ring, m
     tube_radius: float = 0.004
     handle_radius: float = 0.006
-    handle_length: float = 0.12  # from the ring's outer edge along TCP +x to the flange
+    handle_length: float = 0.12  # from the ring's outer edge along TCP −x to the flange
     ring_samples: int = 64
     handle_spacing: float = 0.004
     slip_angle: float = math.radians(35.0)  # ring plane vs blade at the contact

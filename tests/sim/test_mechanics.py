@@ -71,7 +71,7 @@ def _tool(centre, tilt=0.0):
     c, s = math.cos(tilt), math.sin(tilt)
     Rx = np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
     T = np.eye(4)
-    T[:3, :3] = Rx @ np.array([[0, 1, 0], [-1, 0, 0], [0, 0, 1]], float)
+    T[:3, :3] = Rx @ np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1]], float)  # TCP x = +y
     T[:3, 3] = centre
     return T
 

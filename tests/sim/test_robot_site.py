@@ -38,7 +38,7 @@ def _tool_under_leaf(station, leaf, below):
     x = leaf.principal_axis - n * (leaf.principal_axis @ n)
     x /= np.linalg.norm(x)
     T = np.eye(4)
-    T[:3, :3] = np.column_stack([-x, np.cross(n, -x), n])  # handle back toward the stem
+    T[:3, :3] = np.column_stack([x, np.cross(n, x), n])  # handle (TCP −x) back toward the stem
     T[:3, 3] = leaf.centroid - below * n
     return T_wp @ T
 
