@@ -35,7 +35,22 @@ def trapezoid_duration(distance: float, max_speed: float, max_accel: float) -> f
     return d / max_speed + max_speed / max_accel
 
 
-class SimTurntable(Turntable):
+class _SimLifecycle:
+    """Connect/close of a simulated device: nothing to open but the state it reports."""
+
+    _state = DeviceState.DISCONNECTED
+
+    def _open(self):
+        self._state = DeviceState.READY
+
+    def _close(self):
+        self._state = DeviceState.DISCONNECTED
+
+    def state(self) -> DeviceState:
+        return self._state
+
+
+class SimTurntable(_SimLifecycle, Turntable):
     """A stepper turntable: reports the commanded angle; the plate lands within ±repeatability."""
 
     def __init__(
@@ -64,17 +79,7 @@ class SimTurntable(Turntable):
         self.rng = rng or np.random.default_rng(0)
         self.faults = faults or FaultPlan()
         self._ticks = 0
-        self._state = DeviceState.DISCONNECTED
         self.moves = 0
-
-    def _open(self):
-        self._state = DeviceState.READY
-
-    def _close(self):
-        self._state = DeviceState.DISCONNECTED
-
-    def state(self) -> DeviceState:
-        return self._state
 
     def _encoder_angle(self) -> float:
         return float(np.mod(self._ticks / self.ticks_per_rev * TWO_PI, TWO_PI))
@@ -133,7 +138,7 @@ class SimTurntable(Turntable):
         self._state = DeviceState.READY
 
 
-class SimCamera(Camera):
+class SimCamera(_SimLifecycle, Camera):
     """One eye: renders the world from its (true, uncalibrated) mount pose."""
 
     readout_time = 1.0 / 30.0
@@ -159,17 +164,7 @@ class SimCamera(Camera):
         self.nominal_exposure = float(exposure)
         self.rng = rng or np.random.default_rng(0)
         self.faults = faults or FaultPlan()
-        self._state = DeviceState.DISCONNECTED
         self.frames_taken = 0
-
-    def _open(self):
-        self._state = DeviceState.READY
-
-    def _close(self):
-        self._state = DeviceState.DISCONNECTED
-
-    def state(self) -> DeviceState:
-        return self._state
 
     @property
     def intrinsics(self) -> CameraIntrinsics:
@@ -207,7 +202,7 @@ class SimCamera(Camera):
         )
 
 
-class SimStereoCamera(StereoCamera):
+class SimStereoCamera(_SimLifecycle, StereoCamera):
     """A ZED 2: two eyes exposed together, right eye at +baseline along the left eye's x axis."""
 
     def __init__(
@@ -217,20 +212,16 @@ class SimStereoCamera(StereoCamera):
         self.left, self.right = left, right
         self.faults = faults or FaultPlan()
         self._T_left_right = np.linalg.inv(left.camera.T_world_cam) @ right.camera.T_world_cam
-        self._state = DeviceState.DISCONNECTED
 
     def _open(self):
         self.left.connect()
         self.right.connect()
-        self._state = DeviceState.READY
+        super()._open()
 
     def _close(self):
         self.left.close()
         self.right.close()
-        self._state = DeviceState.DISCONNECTED
-
-    def state(self) -> DeviceState:
-        return self._state
+        super()._close()
 
     @property
     def eyes(self) -> tuple[str, str]:
