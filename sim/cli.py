@@ -40,6 +40,21 @@ def add_bench_render(benchsub, load_station_cfg) -> None:
     b.set_defaults(func=lambda a: _bench_render(a, load_station_cfg))
 
 
+def add_bench_calibration(benchsub, load_station_cfg) -> None:
+    b = benchsub.add_parser("calibration",
+                            help="camera poses from the ArUco ring vs truth on three presets")
+    b.add_argument("--json", type=Path, default=None, help="write the figures here as JSON")
+    b.add_argument("--station", type=Path, default=None)
+    b.set_defaults(func=lambda a: _bench_calibration(a, load_station_cfg))
+
+
+def _bench_calibration(args: argparse.Namespace, load_station_cfg) -> int:
+    from sim.bench.calibration import run
+
+    run(load_station_cfg(args.station), json_path=args.json)
+    return 0
+
+
 def _plants(args: argparse.Namespace) -> int:
     plants = [build_plant(n, args.seed) for n in preset_names()]
     print(format_plant_table(plant_summary_rows(plants)))

@@ -16,7 +16,11 @@ def _station_cfg(path):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from sim.cli import add_bench_render, add_sim_commands  # the simulator's own tools
+    from sim.cli import (  # the simulator's own tools
+        add_bench_calibration,
+        add_bench_render,
+        add_sim_commands,
+    )
 
     parser = argparse.ArgumentParser(prog="botanybot", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -24,6 +28,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="benchmarks: print figures and write JSON")
     benchsub = bench.add_subparsers(dest="bench_command", required=True)
     add_bench_render(benchsub, _station_cfg)
+    add_bench_calibration(benchsub, _station_cfg)
 
     sc = sub.add_parser("scan", help="turn the scan turntable and capture every eye at each stop")
     sc.add_argument("--station", type=Path, default=None, help="station file (default: simulated)")
