@@ -109,6 +109,7 @@ class LeafMechanics:
         self._contact = np.zeros(n, bool)
         self._tool_sides = np.zeros((n, len(self._tool)), np.int8)
         self._leaf_sides: dict[tuple[int, int], np.ndarray] = {}
+        self._pair_cache: dict[tuple[int, int], tuple] = {}  # (δ_j, δ_k, lower, upper)
         self._X = self._X_prev = None
         self._prev_cache: dict[tuple[int, int], tuple] = {}
         self._events: list[MechanicsEvent] = []
@@ -178,6 +179,8 @@ class LeafMechanics:
             ev.append(MechanicsEvent("break", self._leaves[k].truth.leaf_id, t, float(d[k])))
         for key in [key for key in self._leaf_sides if abs(d[key[1]]) <= _EPS]:
             del self._leaf_sides[key]
+        for key in [key for key in self._pair_cache if key not in self._leaf_sides]:
+            del self._pair_cache[key]
         contact, forces, F = np.zeros(len(d), bool), {}, np.zeros(3)
         for k, h in hits.items():
             lf, sides = self._leaves[k], self._tool_sides[k]
@@ -264,6 +267,14 @@ class LeafMechanics:
 
     def _pair(self, k: int, j: int, d, d0, Y) -> tuple[float, float]:
         """Bounds on leaf ``k`` from the blade points ``Y`` of deflected leaf ``j``."""
+        hit = self._pair_cache.get((k, j))
+        if hit is not None and hit[0] == d[j] and hit[1] == d[k]:  # neither moved: same answer
+            return hit[2], hit[3]
+        lo, up = self._pair_bounds(k, j, d, d0, Y)
+        self._pair_cache[(k, j)] = (d[j], d[k], lo, up)
+        return lo, up
+
+    def _pair_bounds(self, k: int, j: int, d, d0, Y) -> tuple[float, float]:
         prm, lf, c = self.params, self._leaves[k], self.params.leaf_clearance
         foot, _, g, lever, P, Q = lf.probe(Y, d[k])
         sides = self._leaf_sides.get((k, j))
@@ -287,7 +298,12 @@ class LeafMechanics:
         return float(lo.max()), float(up.min())
 
     def _solve(self, d0: np.ndarray, hits: dict[int, _ToolHit]):
-        """Gauss-Seidel over the leaves: each takes the δ closest to rest within its bounds."""
+        """Gauss-Seidel over the leaves: each takes the δ closest to rest within its bounds.
+
+        Pushes run down the chain from the tool: a leaf feels only leaves nearer the tool than
+        itself (``prio``: 0 held by the tool, 1 pushed by such a leaf, ...), so two leaves can
+        never hold each other up.
+        """
         prm, n = self.params, len(self._leaves)
         d, prio, bind = d0.copy(), self._prio.copy(), np.zeros(n, bool)
         target = np.where(self._broken, d0, 0.0)  # a broken leaf has no restoring torque
@@ -309,6 +325,10 @@ class LeafMechanics:
             for k in sorted(active, key=lambda k: (prio[k], k)):
                 lo, up, s_lo, s_up = -_INF, _INF, -1, -1
                 for j in np.nonzero(overlap[:, k])[0]:
+                    if prio[j] >= prio[k]:  # k pushes j, or neither reaches back to the tool
+                        self._leaf_sides.pop((k, j), None)
+                        self._pair_cache.pop((k, j), None)
+                        continue
                     if j not in pts:  # j's points, and which blade spheres they reach
                         Y = self._leaves[j].points(d[j])
                         near = np.linalg.norm(Y[None] - cen[:, None], axis=2) <= reach
@@ -329,7 +349,9 @@ class LeafMechanics:
                 else:  # straddled by one leaf (or equals): keep to the nearer bound
                     x, src = (lo, s_lo) if abs(lo - d[k]) <= abs(up - d[k]) else (up, s_up)
                 x, tb = self._apply_tool(k, x, target[k], hits)
-                prio[k] = 0 if tb else (prio[src] + 1 if src >= 0 else _INF)
+                # a broken leaf left alone is a fixed support, like the tool's end of a chain
+                prio[k] = 0 if tb else (prio[src] + 1 if src >= 0 else
+                                        (0.5 if self._broken[k] else _INF))
                 change = max(change, abs(x - d[k]))
                 if x != d[k]:
                     d[k] = x
