@@ -17,6 +17,7 @@ from sim.mechanics.types import MechanicsParams
 from sim.plants.model import LeafTruth, Mesh
 
 INF = math.inf
+_EYE = np.eye(3)
 
 
 def _shift(a: np.ndarray, di: int, dj: int) -> np.ndarray:
@@ -51,10 +52,9 @@ class LeafBody:
         u = np.asarray(truth.principal_axis, float)
         u = _unit(u - w * (u @ w), np.cross(a, w))
         self.F = np.stack([u, np.cross(w, u), w], axis=1)  # blade frame axes, plant frame
+        self._M, self._M_d = self.F, 0.0
         self.o = blade.area_weighted_centroid()
         self.qp, self.qa = (self.p - self.o) @ self.F, a @ self.F  # hinge in the blade frame
-        x, y, z = self.qa
-        self._Kq = np.array([[0, -z, y], [z, 0, -x], [-y, x, 0]])  # row v @ Kq = v × qa
         lo, hi = V.min(0), V.max(0)
         self.c0 = 0.5 * (lo + hi)
         self.rho = float(np.linalg.norm(V - self.c0, axis=1).max())
@@ -70,7 +70,7 @@ class LeafBody:
         q = (mesh.vertices - self.o) @ self.F
         ext = np.ptp(q[:, :2], axis=0)
         h = max(float(ext.max()) / prm.grid_cells, 5e-4)
-        self.h, self.u0, self.v0 = h, q[:, 0].min() - h, q[:, 1].min() - h
+        self.h, self.u0, self.v0 = h, q[:, 0].min() - 2 * h, q[:, 1].min() - 2 * h  # 2-cell rim
         self.nu = int(np.ceil((q[:, 0].max() - self.u0) / h)) + 2
         self.nv = int(np.ceil((q[:, 1].max() - self.v0) / h)) + 2
         tri = q[mesh.faces]
@@ -107,11 +107,20 @@ class LeafBody:
         self.margin = prm.edge_margin
         val = val.reshape(-1, 6)
         self.valid, self.mean = valid.ravel(), val[:, :3]
-        self.normal = val[:, 3:] / np.maximum(np.linalg.norm(val[:, 3:], axis=1, keepdims=True),
-                                               1e-18)
+        self.normal = n = val[:, 3:] / np.maximum(np.linalg.norm(val[:, 3:], axis=1,
+                                                                 keepdims=True), 1e-18)
+        self._tab = np.c_[n, np.cross(self.qa, n), ((self.mean - self.qp) * n).sum(1), n @ self.qa]
+        self._ij0 = (self.qp[:2] - [self.u0, self.v0]) / h
+        self._nij = np.array([self.nu, self.nv])
 
     def rotation(self, d: float) -> np.ndarray:
-        return np.eye(3) + math.sin(d) * self._K + (1 - math.cos(d)) * self._K2
+        return _EYE + math.sin(d) * self._K + (1 - math.cos(d)) * self._K2
+
+    def _to_blade(self, d: float) -> np.ndarray:
+        """Row-vector map from plant-frame offsets to the blade frame of the leaf turned back."""
+        if d != self._M_d:
+            self._M, self._M_d = self.rotation(d) @ self.F, d
+        return self._M
 
     def transform(self, d: float) -> np.ndarray:
         T = np.eye(4)
@@ -127,24 +136,22 @@ class LeafBody:
         ``P``, ``Q``: turning the leaf a further Δ makes ``g(Δ) = g - P + P cos Δ + Q sin Δ``
         (the point circles the axis relative to the blade), so ``Q`` is dg/dδ.
         """
-        v = (X - self.p) @ (self.rotation(d) @ self.F)  # from the hinge, leaf turned back
-        q = v + self.qp
-        i = np.floor((q[:, 0] - self.u0) / self.h).astype(int)
-        j = np.floor((q[:, 1] - self.v0) / self.h).astype(int)
-        inside = (i >= 0) & (i < self.nu) & (j >= 0) & (j < self.nv)
-        cell = np.minimum(np.maximum(i, 0), self.nu - 1) * self.nv \
-            + np.minimum(np.maximum(j, 0), self.nv - 1)
-        n = self.normal[cell]
-        g = np.einsum("ij,ij->i", q - self.mean[cell], n)
-        t = v @ self._Kq  # v × axis = dq/dδ, the point's motion relative to the blade
-        lever = np.sqrt(np.einsum("ij,ij->i", t, t))
-        P = np.einsum("ij,ij->i", v, n) - (v @ self.qa) * (n @ self.qa)  # (v ⊥ axis)·n
-        return inside & self.valid[cell], cell, g, lever, P, np.einsum("ij,ij->i", t, n)
+        v = (X - self.p) @ self._to_blade(d)  # from the hinge, in the blade frame
+        ij = np.floor(v[:, :2] * (1 / self.h) + self._ij0).astype(int)
+        inside = (ij >= 0).all(1) & (ij < self._nij).all(1)
+        ij = np.minimum(np.maximum(ij, 0), self._nij - 1)
+        cell = ij[:, 0] * self.nv + ij[:, 1]
+        tab = self._tab[cell]  # n, axis × n, (mean - hinge)·n, axis·n
+        vn = np.einsum("ij,ij->i", v, tab[:, :3])
+        va = v @ self.qa
+        lever = np.sqrt(np.maximum(np.einsum("ij,ij->i", v, v) - va * va, 0.0))
+        Q = np.einsum("ij,ij->i", v, tab[:, 3:6])  # (v × axis)·n: motion across the blade
+        return inside & self.valid[cell], cell, vn - tab[:, 6], lever, vn - va * tab[:, 7], Q
 
     def at_edge(self, X: np.ndarray, d: float):
         """Per point: within the edge margin of the tip, of a side (the base does not count),
         and the across-blade coordinate v (which side of the midline it is on)."""
-        q = (X - self.p) @ (self.rotation(d) @ self.F) + self.qp
+        q = (X - self.p) @ self._to_blade(d) + self.qp
         i = np.clip(np.floor((q[:, 0] - self.u0) / self.h).astype(int), 0, self.nu - 1)
         j = np.clip(np.floor((q[:, 1] - self.v0) / self.h).astype(int), 0, self.nv - 1)
         m = self.margin

@@ -179,8 +179,6 @@ class LeafMechanics:
             ev.append(MechanicsEvent("break", self._leaves[k].truth.leaf_id, t, float(d[k])))
         for key in [key for key in self._leaf_sides if abs(d[key[1]]) <= _EPS]:
             del self._leaf_sides[key]
-        for key in [key for key in self._pair_cache if key not in self._leaf_sides]:
-            del self._pair_cache[key]
         contact, forces, F = np.zeros(len(d), bool), {}, np.zeros(3)
         for k, h in hits.items():
             lf, sides = self._leaves[k], self._tool_sides[k]

@@ -185,8 +185,8 @@ def test_parallel_tool_does_not_slip_but_a_small_slip_angle_does():
 
 def test_tool_in_free_space_changes_nothing():
     mech = LeafMechanics(_plant({"z": 0.20}, {"z": 0.22}))
-    # from the side at leaf height, stopping 2 mm short of the blade's edge
-    states = _path(mech, [0.09, -0.25, 0.20], [0.09, -(WIDTH / 2 + RC + TUBE + 0.002), 0.20])
+    # from the side at leaf height, stopping 1 mm short of the blade's edge
+    states = _path(mech, [0.09, -0.25, 0.20], [0.09, -(WIDTH / 2 + RC + TUBE + 0.001), 0.20])
     # and beneath the blade, 1 cm clear of it
     states += _path(mech, [0.09, -0.25, 0.20 - TUBE - 0.01], [0.09, 0.25, 0.20 - TUBE - 0.01])
     assert all(x == 0.0 for s in states for x in s.deflections.values())
