@@ -1,4 +1,4 @@
-"""The simulator's commands: `botanybot sim …` and `botanybot bench render`.
+"""The simulator's commands: `botanybot sim …` and `botanybot bench …`.
 
 ``station/cli.py`` registers these; they may read ground truth because they are the
 simulator's own tools (plant tables, truth-posed renders, benchmarks), not the controller.
@@ -32,27 +32,17 @@ def add_sim_commands(sub, load_station_cfg) -> None:
     r.set_defaults(func=lambda a: _render(a, load_station_cfg))
 
 
-def add_bench_render(benchsub, load_station_cfg) -> None:
-    b = benchsub.add_parser("render", help="time a 96-view scan render of pepper-1 at 640×360")
-    b.add_argument("--json", type=Path, default=None, help="write the figures here as JSON")
-    b.add_argument("--station", type=Path, default=None)
-    b.add_argument("--plant", default="pepper-1")
-    b.set_defaults(func=lambda a: _bench_render(a, load_station_cfg))
+def add_bench_commands(benchsub, load_station_cfg) -> None:
+    """Add every `bench` command: each module in `sim/bench/` with a ``register`` function."""
+    import importlib
+    import pkgutil
 
+    import sim.bench
 
-def add_bench_calibration(benchsub, load_station_cfg) -> None:
-    b = benchsub.add_parser("calibration",
-                            help="camera poses from the ArUco ring vs truth on three presets")
-    b.add_argument("--json", type=Path, default=None, help="write the figures here as JSON")
-    b.add_argument("--station", type=Path, default=None)
-    b.set_defaults(func=lambda a: _bench_calibration(a, load_station_cfg))
-
-
-def _bench_calibration(args: argparse.Namespace, load_station_cfg) -> int:
-    from sim.bench.calibration import run
-
-    run(load_station_cfg(args.station), json_path=args.json)
-    return 0
+    for info in sorted(pkgutil.iter_modules(sim.bench.__path__), key=lambda m: m.name):
+        mod = importlib.import_module(f"sim.bench.{info.name}")
+        if hasattr(mod, "register"):
+            mod.register(benchsub, load_station_cfg)
 
 
 def _plants(args: argparse.Namespace) -> int:
@@ -77,13 +67,4 @@ def _render(args: argparse.Namespace, load_station_cfg) -> int:
     print(f"{len(scan.views)} views of {args.plant} in {scan.render_seconds:.1f} s → {args.out}")
     print(f"turntable markers found in the views where visible: {found}/{visible}")
     print(f"contact sheet: {sheet}")
-    return 0
-
-
-def _bench_render(args: argparse.Namespace, load_station_cfg) -> int:
-    from sim.bench.render import run
-
-    run(load_station_cfg(args.station), plant=args.plant, json_path=args.json)
-    if args.json:
-        print(f"figures written to {args.json}")
     return 0

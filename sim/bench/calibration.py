@@ -9,6 +9,7 @@ views with no ring marker get their pose from the per-eye joint fit instead of b
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -115,3 +116,11 @@ def run(station_cfg: dict, plants=("pepper-1", "anthurium", "croton"), json_path
     if print_table:
         print(format_table(rows, f"calibration: {stops} stops, T_plant_cam vs truth"))
     return write_json(json_path, "calibration", settings, figures)
+
+
+def register(benchsub, load_station_cfg) -> None:
+    b = benchsub.add_parser("calibration",
+                            help="camera poses from the ArUco ring vs truth on three presets")
+    b.add_argument("--json", type=Path, default=None, help="write the figures here as JSON")
+    b.add_argument("--station", type=Path, default=None)
+    b.set_defaults(func=lambda a: run(load_station_cfg(a.station), json_path=a.json) and 0)

@@ -8,6 +8,7 @@ per-eye, per-stop background model), prints a table and writes JSON.
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -84,15 +85,13 @@ def run(station_cfg: dict, plants=DEFAULT_PLANTS, json_path=None, *, stops: int 
     return write_json(json_path, "masking", settings, rep)
 
 
-if __name__ == "__main__":
-    import argparse
-
-    from station.station_file import load_station_file
-
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("plants", nargs="*", default=list(DEFAULT_PLANTS))
-    ap.add_argument("--stops", type=int, default=24)
-    ap.add_argument("--background", action="store_true")
-    ap.add_argument("--json")
-    a = ap.parse_args()
-    run(load_station_file().data, a.plants, a.json, stops=a.stops, background=a.background)
+def register(benchsub, load_station_cfg) -> None:
+    b = benchsub.add_parser("masking", help="lightbox masker IoU against true masks")
+    b.add_argument("plants", nargs="*", default=list(DEFAULT_PLANTS))
+    b.add_argument("--stops", type=int, default=24)
+    b.add_argument("--background", action="store_true",
+                   help="also use an empty-lightbox background model")
+    b.add_argument("--json", type=Path, default=None, help="write the figures here as JSON")
+    b.add_argument("--station", type=Path, default=None)
+    b.set_defaults(func=lambda a: run(load_station_cfg(a.station), a.plants, a.json,
+                                      stops=a.stops, background=a.background) and 0)

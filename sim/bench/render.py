@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 from sim.bench import format_table, write_json
 from sim.scan_render import render_scan
@@ -79,3 +80,18 @@ def _with_resolution(cfg: dict, resolution) -> dict:
             lens["cy"] *= h / h0
         cam["resolution"] = [w, h]
     return cfg
+
+
+def register(benchsub, load_station_cfg) -> None:
+    b = benchsub.add_parser("render", help="time a 96-view scan render of pepper-1 at 640×360")
+    b.add_argument("--json", type=Path, default=None, help="write the figures here as JSON")
+    b.add_argument("--station", type=Path, default=None)
+    b.add_argument("--plant", default="pepper-1")
+    b.set_defaults(func=lambda a: _main(a, load_station_cfg))
+
+
+def _main(args, load_station_cfg) -> int:
+    run(load_station_cfg(args.station), plant=args.plant, json_path=args.json)
+    if args.json:
+        print(f"figures written to {args.json}")
+    return 0
