@@ -12,9 +12,9 @@ kept small by a prior of that size).  All detections of all stops and all eyes a
 jointly (Levenberg–Marquardt on reprojection error, lens distortion included), so a view whose
 markers are hidden (by the plant, say) still gets its pose from the fit: nothing is dropped.
 
-The plant frame W (origin at the pot's bottom centre, z up = turntable z, the pot marker facing
-W's −y) is fitted in the turntable frame from every detection of the pot marker, with the
-camera poses above held fixed: :func:`estimate_plant_frame`.
+The plant frame W (origin at the pot's bottom centre, z up = turntable z, the first pot tag
+facing W's −y) is fitted in the turntable frame from every detection of the tags around the
+pot, with the camera poses above held fixed: :func:`estimate_plant_frame`.
 
 Frames: T_a_b maps points from frame b into frame a (4×4, metres); OpenCV camera frames.
 """
@@ -28,9 +28,9 @@ import numpy as np
 
 from drivers.interfaces import CameraIntrinsics, Frame
 from reconstruction.marker_layout import (
-    POT_MARKER,
+    POT_TAGS,
     TURNTABLE_RING,
-    PlantMarker,
+    PotTags,
     TurntableMarkerRing,
     marker_corners_local,
 )
@@ -96,14 +96,30 @@ def _project(pts: np.ndarray, rvec, tvec, K: CameraIntrinsics) -> np.ndarray:
 
 
 def _shrink(q: np.ndarray, b: float) -> np.ndarray:
-    """Projected marker corners (4 per marker) moved ``b`` px toward each marker's centre:
-    the small inward bias of cv2.aruco's sub-pixel corners, which otherwise tilts poses."""
+    """Projected marker corners (4 per marker) moved as if each border edge lay ``b`` px
+    inside: the inward bias of cv2.aruco's refined corners, which otherwise tilts poses.
+
+    Each corner moves by the d with d·n = b for the inward normals n of both its edges, so a
+    foreshortened (sheared) quad's corners move along the right direction, not to its centre.
+    """
     if b == 0.0:
         return q
     q4 = q.reshape(-1, 4, 2)
-    u = q4 - q4.mean(axis=1, keepdims=True)
-    u /= np.maximum(np.linalg.norm(u, axis=2, keepdims=True), 1e-9)
-    return (q4 - b * u).reshape(-1, 2)
+    e = np.roll(q4, -1, axis=1) - q4  # edge i: corner i → i+1
+    e /= np.maximum(np.linalg.norm(e, axis=2, keepdims=True), 1e-9)
+    n = np.stack([-e[..., 1], e[..., 0]], axis=2)  # a normal to each edge ...
+    c = q4.mean(axis=1, keepdims=True)
+    mid = 0.5 * (q4 + np.roll(q4, -1, axis=1))
+    n *= np.sign(np.sum((c - mid) * n, axis=2, keepdims=True))  # ... pointing inward
+    n_in, n_out = n, np.roll(n, 1, axis=1)  # corner i: edges i (leaving) and i−1 (arriving)
+    A = np.stack([n_in, n_out], axis=2)  # (M, 4, 2, 2)
+    det = A[..., 0, 0] * A[..., 1, 1] - A[..., 0, 1] * A[..., 1, 0]
+    ok = np.abs(det) > 1e-6
+    det = np.where(ok, det, 1.0)
+    dx = b * (A[..., 1, 1] - A[..., 0, 1]) / det  # Cramer on A d = (b, b)
+    dy = b * (A[..., 0, 0] - A[..., 1, 0]) / det
+    d = np.where(ok[..., None], np.stack([dx, dy], axis=2), 0.0)
+    return (q4 + d).reshape(-1, 2)
 
 
 def _rms(r: np.ndarray) -> float:
@@ -123,9 +139,24 @@ def aruco_dictionary(name: str):
     return cv2.aruco.getPredefinedDictionary(code)
 
 
-def make_detector(dictionary: str) -> cv2.aruco.ArucoDetector:
+DEFAULT_CORNER_REFINEMENT = "SUBPIX"
+CORNER_REFINEMENTS = ("NONE", "SUBPIX", "CONTOUR", "APRILTAG")
+
+
+def make_detector(dictionary: str,
+                  corner_refinement: str = DEFAULT_CORNER_REFINEMENT) -> cv2.aruco.ArucoDetector:
+    """cv2.aruco detector; ``corner_refinement`` one of CORNER_REFINEMENTS.
+
+    SUBPIX by default: on the 20–30 px markers of the simulated lightbox, CONTOUR's corners
+    scatter less but carry a ~1 px inward bias that the edge-shift model of :func:`_shrink`
+    does not fully capture for the steep upper eyes (0.2–0.3° error there at 4 or 8 stops,
+    against ≤ 0.06° with SUBPIX, whose ~0.3 px bias the fits estimate and remove).
+    """
+    if corner_refinement not in CORNER_REFINEMENTS:
+        raise CalibrationError(f"corner_refinement must be one of {CORNER_REFINEMENTS}, got "
+                               f"{corner_refinement!r}")
     params = cv2.aruco.DetectorParameters()
-    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    params.cornerRefinementMethod = getattr(cv2.aruco, f"CORNER_REFINE_{corner_refinement}")
     params.cornerRefinementWinSize = 3
     params.cornerRefinementMinAccuracy = 0.01
     params.cornerRefinementMaxIterations = 50
@@ -184,6 +215,7 @@ class ScanCalibration:
     rms_px: dict  # eye → reprojection RMS over all its used detections
     rms_px_view: dict  # (eye, stop) → RMS, NaN where nothing was detected
     corner_bias_px: float = 0.0  # fitted inward bias of detected corners (shared)
+    stereo_pairs: dict = field(default_factory=dict)  # right eye → left eye it was tied to
     T_turntable_plant: np.ndarray | None = None
     plant: PlantFrameEstimate | None = None
     notes: list[str] = field(default_factory=list)
@@ -263,11 +295,26 @@ class ScanCalibration:
 @dataclass
 class PlantFrameEstimate:
     T_turntable_plant: np.ndarray
-    T_turntable_marker: np.ndarray
-    views_used: int
-    views_rejected: int
+    tag_distance: float  # m, tag centre to pot axis (fitted or given)
+    tag_height: float  # m, tag centre above the pot bottom (fitted or given)
+    tag_ids_seen: list[int]
+    detections_used: int  # tag detections (one tag in one view) in the fit
+    detections_rejected: int
     rms_px: float
-    corner_bias_px: float = 0.0  # fitted inward shift of detected corners
+    corner_bias_px: float = 0.0  # inward shift of detected corners (the ring fit's or refitted)
+    fitted: list[str] = field(default_factory=list)  # which parameters were fitted
+
+    def summary(self) -> dict:
+        return {
+            "T_turntable_plant": np.round(self.T_turntable_plant, 7).tolist(),
+            "tag_distance_m": round(self.tag_distance, 6),
+            "tag_height_m": round(self.tag_height, 6),
+            "tag_ids_seen": self.tag_ids_seen,
+            "detections_used": self.detections_used,
+            "detections_rejected": self.detections_rejected,
+            "rms_px": round(self.rms_px, 4),
+            "fitted": self.fitted,
+        }
 
 
 # --------------------------------------------------------------------------------------
@@ -331,29 +378,44 @@ def _eye_initial_pose(views: list[ViewObservation], K: CameraIntrinsics) -> np.n
 def _joint_fit(
     eyes: list[str], stops: list[int], used: list[ViewObservation], intrinsics: dict,
     init: dict, *, fit_stop_angles: bool, sigma_angle: float, sigma_px: float,
-    fit_corner_bias: bool, iterations: int = 30,
+    fit_corner_bias: bool, rigs: dict | None = None, iterations: int = 30,
 ):
-    """LM over per-eye poses (6 each) and per-stop angle errors (1 each, Gaussian prior)."""
-    ei = {e: i for i, e in enumerate(eyes)}
+    """LM over per-eye poses (6 each) and per-stop angle errors (1 each, Gaussian prior).
+
+    ``rigs``: eye → (parent eye, T_eye_parent): that eye is not free but rigidly tied to its
+    parent (a stereo pair's right eye to its left by the factory extrinsics).
+    """
+    rigs = rigs or {}
+    free = [e for e in eyes if e not in rigs]
+    ei = {e: i for i, e in enumerate(free)}
+    root = {e: rigs[e][0] if e in rigs else e for e in eyes}
+    A = {e: rigs[e][1] if e in rigs else np.eye(4) for e in eyes}
     si = {k: i for i, k in enumerate(stops)}
-    n_e = 6 * len(eyes)
+    n_e = 6 * len(free)
     n_s = n_e + (len(stops) if fit_stop_angles else 0)
     n_p = n_s + 1  # last: the detector's inward corner bias, px, shared by all views
     p = np.zeros(n_p)
-    for e in eyes:
+    for e in free:
         r, t = rt_from_pose(init[e])
         p[6 * ei[e]: 6 * ei[e] + 6] = np.r_[r, t]
 
-    def block(o: ViewObservation, pe: np.ndarray, d: float, b: float) -> np.ndarray:
-        pts = _transform(rot_z(o.angle + d), o.obj_pts)
-        q = _shrink(_project(pts, pe[:3], pe[3:], intrinsics[o.eye]), b)
+    def eye_pose(e: str, pr: np.ndarray) -> np.ndarray:
+        return A[e] @ pose_from_rt(pr[:3], pr[3:])
+
+    def block(o: ViewObservation, pr: np.ndarray, d: float, b: float) -> np.ndarray:
+        r, t = rt_from_pose(eye_pose(o.eye, pr) @ rot_z(o.angle + d))
+        q = _shrink(_project(o.obj_pts, r, t, intrinsics[o.eye]), b)
         return (q - o.img_pts).ravel()
+
+    def params(p, o):
+        j0 = 6 * ei[root[o.eye]]
+        return j0, p[j0: j0 + 6]
 
     def residuals(p):
         rs = []
         for o in used:
             d = p[n_e + si[o.stop]] if fit_stop_angles else 0.0
-            rs.append(block(o, p[6 * ei[o.eye]: 6 * ei[o.eye] + 6], d, p[-1]))
+            rs.append(block(o, params(p, o)[1], d, p[-1]))
         if fit_stop_angles:
             rs.append(p[n_e:n_s] / sigma_angle * sigma_px)
         return np.concatenate(rs)
@@ -362,8 +424,7 @@ def _joint_fit(
         rows = []
         h = 1e-6
         for o in used:
-            j0 = 6 * ei[o.eye]
-            pe = p[j0: j0 + 6]
+            j0, pe = params(p, o)
             d = p[n_e + si[o.stop]] if fit_stop_angles else 0.0
             J = np.zeros((2 * len(o.obj_pts), n_p))
             b = p[-1] if fit_corner_bias else 0.0
@@ -388,10 +449,10 @@ def _joint_fit(
     lam = 1e-3
     for _ in range(iterations):
         J = jacobian(p)
-        A, g = J.T @ J, J.T @ r
+        H, g = J.T @ J, J.T @ r
         improved = False
         for _ in range(10):
-            step = np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), -g)
+            step = np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-12), -g)
             p_new = p + step
             r_new = residuals(p_new)
             c_new = r_new @ r_new
@@ -404,8 +465,7 @@ def _joint_fit(
             lam *= 10
         if not improved or rel < 1e-10:
             break
-    poses = {e: pose_from_rt(p[6 * ei[e]: 6 * ei[e] + 3], p[6 * ei[e] + 3: 6 * ei[e] + 6])
-             for e in eyes}
+    poses = {e: eye_pose(e, p[6 * ei[root[e]]: 6 * ei[root[e]] + 6]) for e in eyes}
     corr = {k: (float(p[n_e + si[k]]) if fit_stop_angles else 0.0) for k in stops}
     return poses, corr, float(p[-1])
 
@@ -421,6 +481,8 @@ def calibrate_scan(
     repeatability: float = np.deg2rad(0.1),
     outlier_px: float = 3.0,
     fit_corner_bias: bool = True,
+    stereo_pairs: list[tuple[str, str, np.ndarray]] | None = None,
+    corner_refinement: str = DEFAULT_CORNER_REFINEMENT,
 ) -> ScanCalibration:
     """Fit every eye's static pose to the plate from all its ring detections at all stops.
 
@@ -429,10 +491,16 @@ def calibrate_scan(
     device's, used for undistortion).  An eye with fewer than ``min_markers_per_eye`` ring
     marker detections over the whole scan raises :class:`TooFewDetections`.  With
     ``fit_stop_angles`` each stop also gets a landing-error δ_k (prior σ = repeatability/3).
+
+    ``stereo_pairs``: (left eye, right eye, T_left_right) of each stereo camera (its factory
+    extrinsics): the right eye is then fitted as the left one's rigid partner, so both eyes'
+    markers pin one pose.  A single eye seen at a steep angle leaves its rotation about the
+    image's vertical and its sideways shift poorly separated; the pair's wider view of the
+    ring separates them.
     """
     if not frames_by_stop:
         raise CalibrationError("no frames given")
-    detector = make_detector(layout.dictionary)
+    detector = make_detector(layout.dictionary, corner_refinement)
     obs = _observe(frames_by_stop, angles, intrinsics, layout, detector)
     eyes = sorted({e for e, _ in obs})
     stops = sorted(frames_by_stop)
@@ -443,18 +511,28 @@ def calibrate_scan(
     for o in obs.values():
         _single_view_pnp(o, intrinsics[o.eye])
 
+    rigs = _rigs(stereo_pairs, eyes)
     init = {}
     for e in eyes:
         views = [obs[(e, k)] for k in stops if obs[(e, k)].ring_ids]
-        n = sum(len(o.ring_ids) for o in views)
-        if n < min_markers_per_eye:
-            raise TooFewDetections(
-                f"eye {e!r}", n, min_markers_per_eye,
-                f"{len(views)} of {len(stops)} stops show a turntable marker",
-            )
-        init[e] = _eye_initial_pose(views, intrinsics[e])
         for o in views:
             o.used = True
+        if e in rigs:
+            continue
+        group = [e] + [r for r, (parent, _) in rigs.items() if parent == e]
+        n = sum(len(obs[(g, k)].ring_ids) for g in group for k in stops)
+        if n < min_markers_per_eye:
+            raise TooFewDetections(
+                f"eye {e!r}" + (f" with its stereo partner {group[1]!r}" if len(group) > 1
+                                else ""), n, min_markers_per_eye,
+                f"{len(views)} of {len(stops)} stops show a turntable marker",
+            )
+        if views:
+            init[e] = _eye_initial_pose(views, intrinsics[e])
+        else:  # only the partner saw the ring
+            r = group[1]
+            init[e] = np.linalg.inv(rigs[r][1]) @ _eye_initial_pose(
+                [obs[(r, k)] for k in stops if obs[(r, k)].ring_ids], intrinsics[r])
 
     sigma_angle = max(repeatability / 3.0, 1e-9)
     notes: list[str] = []
@@ -463,7 +541,7 @@ def calibrate_scan(
         poses, corr, bias = _joint_fit(eyes, stops, used, intrinsics, init,
                                        fit_stop_angles=fit_stop_angles,
                                        sigma_angle=sigma_angle, sigma_px=0.3,
-                                       fit_corner_bias=fit_corner_bias)
+                                       fit_corner_bias=fit_corner_bias, rigs=rigs)
         dropped = False
         for o in used:
             T = poses[o.eye] @ rot_z(o.angle + corr[o.stop])
@@ -477,7 +555,10 @@ def calibrate_scan(
         if not dropped:
             break
     for e in eyes:
-        n = sum(len(obs[(e, k)].ring_ids) for k in stops if obs[(e, k)].used)
+        if e in rigs:
+            continue
+        group = [e] + [r for r, (parent, _) in rigs.items() if parent == e]
+        n = sum(len(obs[(g, k)].ring_ids) for g in group for k in stops if obs[(g, k)].used)
         if n < min_markers_per_eye:
             raise TooFewDetections(f"eye {e!r}", n, min_markers_per_eye, "after outlier rejection")
 
@@ -497,10 +578,26 @@ def calibrate_scan(
             rms_view[(e, k)] = _rms(res)
             if o.used:
                 allr.append(res)
-        rms_eye[e] = _rms(np.concatenate(allr))
+        rms_eye[e] = _rms(np.concatenate(allr)) if allr else float("nan")
     return ScanCalibration(layout, dict(intrinsics), {k: float(angles[k]) for k in stops},
                            poses, corr, observed, obs, rms_eye, rms_view, corner_bias_px=bias,
-                           notes=notes)
+                           notes=notes, stereo_pairs={r: p for r, (p, _) in rigs.items()})
+
+
+def _rigs(stereo_pairs, eyes: list[str]) -> dict:
+    """right eye → (left eye, T_right_left) for every stereo pair whose eyes both took frames."""
+    rigs = {}
+    for left, right, T_left_right in stereo_pairs or []:
+        if left not in eyes or right not in eyes:
+            missing = [e for e in (left, right) if e not in eyes]
+            raise CalibrationError(f"stereo pair ({left}, {right}): no frames from {missing}")
+        if right in rigs or left in rigs or any(p == right for p, _ in rigs.values()):
+            raise CalibrationError(f"stereo pair ({left}, {right}): an eye is in two pairs")
+        T = np.asarray(T_left_right, np.float64)
+        if T.shape != (4, 4) or not np.allclose(T[:3, :3].T @ T[:3, :3], np.eye(3), atol=1e-6):
+            raise CalibrationError(f"stereo pair ({left}, {right}): T_left_right is not rigid")
+        rigs[right] = (left, np.linalg.inv(T))
+    return rigs
 
 
 # --------------------------------------------------------------------------------------
@@ -508,114 +605,171 @@ def calibrate_scan(
 # --------------------------------------------------------------------------------------
 
 
-def _upright_marker_pose(x: float, y: float, z: float, yaw: float) -> np.ndarray:
-    """T_turntable_marker of an upright tag: marker y = turntable z, marker x at ``yaw``."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    T = np.eye(4)
-    T[:3, 0] = [c, s, 0.0]
-    T[:3, 1] = [0.0, 0.0, 1.0]
-    T[:3, 2] = [s, -c, 0.0]  # x × y: face toward −y of the plant frame
+def _plant_pose(x: float, y: float, z: float, yaw: float) -> np.ndarray:
+    """T_turntable_plant of an upright pot: z along the plate's axis, ``yaw`` about it."""
+    T = rot_z(yaw)
     T[:3, 3] = [x, y, z]
     return T
+
+
+@dataclass
+class _TagView:
+    eye: str
+    stop: int
+    tag_id: int
+    px: np.ndarray  # (4, 2) detected corners
+    T_cam_turntable: np.ndarray
+
+
+def _tag_views(calib: ScanCalibration, tags: PotTags) -> list[_TagView]:
+    out = []
+    for (eye, stop), o in sorted(calib.observations.items()):
+        for tid in tags.ids:
+            if tid in o.markers:
+                out.append(_TagView(eye, stop, tid, o.markers[tid],
+                                    calib.T_cam_turntable_at_stop(eye, stop)))
+    return out
+
+
+def _initial_plant_guess(calib, tags: PotTags, views: list[_TagView], local: np.ndarray,
+                         distance: float | None):
+    """(x, y, yaw, distance, tag centre height) from per-detection IPPE tag poses."""
+    rows = []  # per detection: tag centre (3,), plant yaw implied by the tag's x axis, tag yaw
+    for v in views:
+        K = calib.intrinsics[v.eye]
+        ok, rvecs, tvecs, _ = cv2.solvePnPGeneric(
+            local, v.px, K.K, K.dist_coeffs, flags=cv2.SOLVEPNP_IPPE_SQUARE)
+        if not ok:
+            continue
+        for rv, tv in zip(rvecs, tvecs, strict=True):
+            T = np.linalg.inv(v.T_cam_turntable) @ pose_from_rt(rv, tv)
+            if T[2, 1] > 0.9:  # the upright solution of IPPE's two
+                a = tags.yaw(v.tag_id)
+                yaw = np.arctan2(T[1, 0], T[0, 0]) - a - 0.5 * np.pi
+                rows.append((T[:3, 3], yaw, a))
+                break
+    if not rows:
+        raise CalibrationError("no view of a pot tag gives an upright tag pose")
+    yaws = np.array([r[1] for r in rows])
+    yaw0 = float(np.arctan2(np.median(np.sin(yaws)), np.median(np.cos(yaws))))
+    c = np.array([r[0] for r in rows])
+    u = np.array([[np.cos(yaw0 + r[2]), np.sin(yaw0 + r[2])] for r in rows])
+    if distance is None:  # centre_i = p + d·u_i, linear in (px, py, d)
+        A = np.zeros((2 * len(rows), 3))
+        A[0::2, 0], A[1::2, 1] = 1.0, 1.0
+        A[:, 2] = u.ravel()
+        sol = np.linalg.lstsq(A, c[:, :2].ravel(), rcond=None)[0]
+        xy, d = sol[:2], float(sol[2])
+    else:
+        d = float(distance)
+        xy = np.median(c[:, :2] - d * u, axis=0)
+    return float(xy[0]), float(xy[1]), yaw0, d, float(np.median(c[:, 2]))
 
 
 def estimate_plant_frame(
     calib: ScanCalibration,
     *,
-    pot_radius_at_marker: float,
-    marker_height: float,
-    marker: PlantMarker = POT_MARKER,
+    tags: PotTags = POT_TAGS,
+    tag_distance: float | None = None,
+    tag_height: float | None = None,
     outlier_px: float = 2.0,
-    min_views: int = 2,
+    min_detections: int = 2,
     fit_corner_bias: bool = True,
-    min_views_bias: int = 12,
+    min_detections_bias: int = 12,
 ) -> PlantFrameEstimate:
-    """T_turntable_plant from every view of the pot marker (stored on ``calib`` too).
+    """T_turntable_plant from every detection of every pot tag (stored on ``calib`` too).
 
-    The tag stands upright on the pot's −y side; ``marker_height`` is its centre's height
-    above the pot bottom and ``pot_radius_at_marker`` the horizontal distance from the pot
-    axis to the tag's face (metres).  One 4-parameter fit (tag position and yaw on the plate)
-    to the corners of all views, camera poses held at the scan calibration's.
+    The plant frame W has its z along the plate's axis (an upright pot), its origin on the pot
+    axis at the pot bottom and its −y where tag ``tags.first_id`` faces.  One least-squares fit
+    over the corners of all tag detections, camera poses held at the scan calibration's:
+    the pot's position and yaw on the plate, plus ``tag_distance`` (tag centre to pot axis,
+    m) and ``tag_height`` (tag centre above the pot bottom, m) unless given (from a recipe).
+    The distance can only be fitted when two or more different tags were seen.  Without
+    ``tag_height`` the pot bottom is taken to stand on the plate (W's origin at plate height);
+    with it, the pot bottom's height is fitted instead (a saucer, a riser).
     """
-    if not (pot_radius_at_marker > 0 and marker_height >= 0):
+    for name, val in (("tag_distance", tag_distance), ("tag_height", tag_height)):
+        if val is not None and not (np.isfinite(val) and val >= 0):
+            raise CalibrationError(f"{name} must be a finite length ≥ 0, got {val}")
+    if tags.dictionary != calib.layout.dictionary:
         raise CalibrationError(
-            f"pot_radius_at_marker must be > 0 and marker_height ≥ 0, got "
-            f"{pot_radius_at_marker}, {marker_height}"
-        )
-    if marker.dictionary != calib.layout.dictionary:
-        raise CalibrationError(
-            f"pot marker dictionary {marker.dictionary} differs from the ring's "
+            f"pot tag dictionary {tags.dictionary} differs from the ring's "
             f"{calib.layout.dictionary}; detections were made with the ring's only"
         )
-    local = marker_corners_local(marker.size)
-    views = []
-    for (eye, stop), o in sorted(calib.observations.items()):
-        if marker.marker_id in o.markers:
-            views.append((eye, stop, o.markers[marker.marker_id], calib.T_cam_turntable_at_stop(
-                eye, stop)))
-    if len(views) < min_views:
-        raise TooFewDetections(f"pot marker id {marker.marker_id}", len(views), min_views)
+    local = marker_corners_local(tags.size)
+    views = _tag_views(calib, tags)
+    if len(views) < min_detections:
+        raise TooFewDetections(f"pot tags {list(tags.ids)}", len(views), min_detections)
+    seen = sorted({v.tag_id for v in views})
+    if tag_distance is None and len(seen) < 2:
+        raise CalibrationError(
+            f"only pot tag {seen[0]} was seen: the tags' distance from the pot axis cannot be "
+            f"fitted from one tag; give tag_distance (from the recipe)"
+        )
+    x0, y0, yaw0, d0, c0 = _initial_plant_guess(calib, tags, views, local, tag_distance)
+    # parameters: x, y, yaw, distance, height (tag centre above pot bottom), pot-bottom z, bias
+    p = np.array([x0, y0, yaw0, d0, c0 if tag_height is None else float(tag_height),
+                  0.0 if tag_height is None else c0 - float(tag_height), calib.corner_bias_px])
+    active = [0, 1, 2]
+    if tag_distance is None:
+        active.append(3)
+    active.append(4 if tag_height is None else 5)
+    if fit_corner_bias and len(views) >= min_detections_bias:
+        active.append(6)
 
-    # initial guess: median of per-view IPPE poses mapped to the turntable frame
-    guesses = []
-    for eye, _stop, px, T_ct in views:
-        K = calib.intrinsics[eye]
-        ok, rvecs, tvecs, _ = cv2.solvePnPGeneric(
-            local, px, K.K, K.dist_coeffs, flags=cv2.SOLVEPNP_IPPE_SQUARE)
-        if not ok:
-            continue
-        for rv, tv in zip(rvecs, tvecs, strict=True):
-            T = np.linalg.inv(T_ct) @ pose_from_rt(rv, tv)
-            up = T[:3, 1] @ [0.0, 0.0, 1.0]
-            if up > 0.9:  # the upright solution of IPPE's two
-                guesses.append([*T[:3, 3], np.arctan2(T[1, 0], T[0, 0])])
-                break
-    if not guesses:
-        raise CalibrationError("no view of the pot marker gives an upright tag pose")
-    g = np.array(guesses)
-    yaw0 = np.arctan2(np.median(np.sin(g[:, 3])), np.median(np.cos(g[:, 3])))
-    p = np.r_[np.median(g[:, :3], axis=0), yaw0]
+    def view_res(p, v: _TagView):
+        T_tag = _plant_pose(p[0], p[1], p[5], p[2]) @ tags.T_plant_tag(v.tag_id, p[3], p[4])
+        pts = _transform(v.T_cam_turntable @ T_tag, local)
+        q = _project(pts, np.zeros(3), np.zeros(3), calib.intrinsics[v.eye])
+        return (_shrink(q, p[6]) - v.px).ravel()
 
-    def view_res(p, v):
-        eye, _stop, px, T_ct = v
-        pts = _transform(T_ct @ _upright_marker_pose(*p[:4]), local)
-        q = _project(pts, np.zeros(3), np.zeros(3), calib.intrinsics[eye])
-        return (_shrink(q, p[4]) - px).ravel()
+    def all_res(p, vs):
+        return np.concatenate([view_res(p, v) for v in vs])
 
-    # the corner bias: the ring fit's (many markers), refitted here only on many views
-    p = np.r_[p, calib.corner_bias_px]
-    n_p = 5 if (fit_corner_bias and len(views) >= min_views_bias) else 4
-    active = list(views)
+    used = list(views)
     for _round in range(3):
-        for _ in range(20):
-            r = np.concatenate([view_res(p, v) for v in active])
-            J = np.zeros((len(r), n_p))
-            for c in range(n_p):
-                dp = np.zeros(5)
-                dp[c] = 1e-7
-                J[:, c] = (np.concatenate([view_res(p + dp, v) for v in active])
-                           - np.concatenate([view_res(p - dp, v) for v in active])) / 2e-7
+        for _ in range(30):
+            r = all_res(p, used)
+            J = np.zeros((len(r), len(active)))
+            for c, a in enumerate(active):
+                dp = np.zeros(len(p))
+                dp[a] = 1e-7
+                J[:, c] = (all_res(p + dp, used) - all_res(p - dp, used)) / 2e-7
             step = np.linalg.lstsq(J, -r, rcond=None)[0]
-            p[:n_p] = p[:n_p] + step
+            p[active] += step
             if np.max(np.abs(step)) < 1e-10:
                 break
-        per_view = [_rms(view_res(p, v)) for v in active]
+        per_view = [_rms(view_res(p, v)) for v in used]
         med = float(np.median(per_view))
-        keep = [v for v, e in zip(active, per_view, strict=True)
+        keep = [v for v, e in zip(used, per_view, strict=True)
                 if e <= max(outlier_px, 4 * med)]
-        if len(keep) == len(active) or len(keep) < min_views:
+        if len(keep) == len(used) or len(keep) < min_detections:
             break
-        active = keep
-    rms = _rms(np.concatenate([view_res(p, v) for v in active]))
-    T_tm = _upright_marker_pose(*p[:4])
-    T_tp = np.eye(4)
-    T_tp[:3, :3] = rot_z(p[3])[:3, :3]
-    T_tp[:3, 3] = T_tm[:3, 3] + T_tp[:3, :3] @ [0.0, pot_radius_at_marker, -marker_height]
-    est = PlantFrameEstimate(T_tp, T_tm, len(active), len(views) - len(active), rms,
-                             float(p[4]))
+        used = keep
+    T_tp = _plant_pose(p[0], p[1], p[5], p[2])
+    est = PlantFrameEstimate(
+        T_turntable_plant=T_tp,
+        tag_distance=float(p[3]),
+        tag_height=float(p[4]),
+        tag_ids_seen=seen,
+        detections_used=len(used),
+        detections_rejected=len(views) - len(used),
+        rms_px=_rms(all_res(p, used)),
+        corner_bias_px=float(p[6]),
+        fitted=[("x", "y", "yaw", "tag_distance", "tag_height", "pot_bottom_z",
+                 "corner_bias")[a] for a in active],
+    )
     calib.T_turntable_plant = T_tp
     calib.plant = est
     return est
+
+
+def calibrate_scan_dir(views_dir, out_dir, **kwargs):
+    """A scan folder's calibration → ``out_dir/calibration.json``; see
+    :func:`reconstruction.capture.calibrate_scan_dir` (the scan-folder I/O lives there)."""
+    from reconstruction.capture import calibrate_scan_dir as run
+
+    return run(views_dir, out_dir, **kwargs)
 
 
 def pose_error(T_est: np.ndarray, T_true: np.ndarray) -> tuple[float, float]:

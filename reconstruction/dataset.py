@@ -274,36 +274,37 @@ def _frame_problems(root: Path, i: int, e: dict, top: dict, read: bool) -> list[
     problem = rigidity_problem(np.asarray(e.get("transform_matrix", np.eye(4)), np.float64))
     if problem:
         probs.append(f"{name}: transform_matrix is not rigid: {problem}")
-    img_path = root / e["file_path"]
-    shape = None
-    if not img_path.is_file():
-        probs.append(f"{name}: missing image {img_path}")
-    elif read:
-        img = cv2.imread(str(img_path), cv2.IMREAD_COLOR)
-        if img is None:
-            probs.append(f"{name}: unreadable image {img_path}")
-        else:
-            shape = img.shape[:2]
-            wh = None if missing else (int(e.get("h", top["h"] if "h" in top else 0)),
-                                       int(e.get("w", top["w"] if "w" in top else 0)))
-            if wh is not None and shape != wh:
-                probs.append(
-                    f"{name}: image is {shape[1]}×{shape[0]} but w×h say "
-                    f"{e.get('w', top.get('w'))}×{e.get('h', top.get('h'))}"
-                )
+    wh = None
+    if not missing:
+        wh = (int(e.get("w", top.get("w", 0))), int(e.get("h", top.get("h", 0))))
+    shape = _file_problems(probs, name, "image", root / e["file_path"], cv2.IMREAD_COLOR,
+                           read, wh, "w×h say")
     if "mask_path" in e:
-        m_path = root / e["mask_path"]
-        if not m_path.is_file():
-            probs.append(f"{name}: missing mask {m_path}")
-        elif read:
-            m = cv2.imread(str(m_path), cv2.IMREAD_UNCHANGED)
-            if m is None:
-                probs.append(f"{name}: unreadable or corrupt mask {m_path}")
-            elif shape is not None and m.shape[:2] != shape:
-                probs.append(
-                    f"{name}: mask is {m.shape[1]}×{m.shape[0]}, image {shape[1]}×{shape[0]}"
-                )
+        _file_problems(probs, name, "mask", root / e["mask_path"], cv2.IMREAD_UNCHANGED,
+                       read, shape, "image")
     return probs
+
+
+def _file_problems(probs: list[str], name: str, kind: str, path: Path, flags: int, read: bool,
+                   want_wh: tuple[int, int] | None, against: str) -> tuple[int, int] | None:
+    """Check one image or mask file: exists, (with ``read``) decodes, is ``want_wh`` (w, h).
+
+    Appends what is wrong to ``probs``; returns the decoded (w, h), or None.
+    """
+    if not path.is_file():
+        probs.append(f"{name}: missing {kind} {path}")
+        return None
+    if not read:
+        return None
+    img = cv2.imread(str(path), flags)
+    if img is None:
+        probs.append(f"{name}: unreadable or corrupt {kind} {path}")
+        return None
+    wh = (img.shape[1], img.shape[0])
+    if want_wh is not None and wh != tuple(want_wh):
+        probs.append(f"{name}: {kind} is {wh[0]}×{wh[1]} but {against} "
+                     f"{want_wh[0]}×{want_wh[1]}")
+    return wh
 
 
 def validate_dataset(root: str | Path, *, raise_on_error: bool = False,
@@ -522,3 +523,11 @@ def import_colmap_text(
     if not frames:
         raise DatasetError(f"{model_dir / 'images.txt'}: no images")
     return CaptureDataset(frames, meta={"source": f"imported from COLMAP model {model_dir}"})
+
+
+def dataset_from_scan(scan_dir, calibration_dir, out_dir, **kwargs):
+    """A plant-on scan → its capture dataset; see
+    :func:`reconstruction.capture.dataset_from_scan` (calibration and masking live there)."""
+    from reconstruction.capture import dataset_from_scan as run
+
+    return run(scan_dir, calibration_dir, out_dir, **kwargs)

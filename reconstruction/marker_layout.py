@@ -10,9 +10,12 @@ Turntable ring: marker k of ``count`` has id ``first_id + k`` and sits at angle
 ``radius`` from the axis and ``lift`` above the top, face up (marker z = turntable z), marker
 y pointing radially outward, so marker x = y × z points clockwise.
 
-Plant marker: one tag glued upright on the pot (marker y = plant z, marker z = plant −y, marker
-x = plant +x); where it sits on the pot (height, distance from the axis) is per-pot data the
-caller passes to :func:`reconstruction.calibration.estimate_plant_frame`.
+Pot tags: ``count`` tags glued upright around the pot at equal angles (a printed band), tag k
+(id ``first_id + k``) facing out along plant-frame yaw ``first_yaw + 2πk/count``: marker z =
+that outward direction, marker y = plant z, marker x = y × z.  Tag ``first_id`` faces the plant
+frame's −y, which is what fixes the plant frame's yaw.  How far the tags stand from the pot axis
+and how high they sit depend on the pot; :func:`reconstruction.calibration.estimate_plant_frame`
+fits both (or takes them from a recipe).
 """
 
 from __future__ import annotations
@@ -60,11 +63,35 @@ class TurntableMarkerRing:
 
 
 @dataclass(frozen=True)
-class PlantMarker:
+class PotTags:
     dictionary: str = "DICT_4X4_50"
-    marker_id: int = 20
-    size: float = 0.03  # m, black border side
+    first_id: int = 20
+    count: int = 4
+    size: float = 0.04  # m, black border side
+    first_yaw: float = -0.5 * np.pi  # rad, plant-frame direction tag first_id faces
+
+    @property
+    def ids(self) -> tuple[int, ...]:
+        return tuple(self.first_id + k for k in range(self.count))
+
+    def yaw(self, marker_id: int) -> float:
+        """Plant-frame direction (rad about z) that tag ``marker_id`` faces."""
+        k = int(marker_id) - self.first_id
+        if not 0 <= k < self.count:
+            raise KeyError(f"marker id {marker_id} is not a pot tag {self.ids}")
+        return self.first_yaw + 2.0 * np.pi * k / self.count
+
+    def T_plant_tag(self, marker_id: int, distance: float, height: float) -> np.ndarray:
+        """Tag pose in the plant frame, its centre ``distance`` from the pot axis and
+        ``height`` above the pot bottom (metres)."""
+        a = self.yaw(marker_id)
+        out = np.array([np.cos(a), np.sin(a), 0.0])
+        up = np.array([0.0, 0.0, 1.0])
+        T = np.eye(4)
+        T[:3, 0], T[:3, 1], T[:3, 2] = np.cross(up, out), up, out
+        T[:3, 3] = distance * out + height * up
+        return T
 
 
 TURNTABLE_RING = TurntableMarkerRing()
-POT_MARKER = PlantMarker()
+POT_TAGS = PotTags()

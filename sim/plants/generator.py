@@ -142,7 +142,7 @@ class _Builder:
                     placement_scores=[lf.score for lf in order],
                     unresolved_leaves=sum(lf.score > 0 for lf in order))
         return Plant(s.name, s.species, self.seed, comps, truths, self.pot,
-                     potlib.pot_marker(self.pot), meta)
+                     potlib.pot_tags(self.pot), meta)
 
     def _leaf_material(self, r: np.random.Generator, leaf_id: int) -> Material:
         s = self.spec

@@ -154,6 +154,25 @@ class MarkerSpec:
 
 
 @dataclass
+class MarkerGroup:
+    """ArUco tags glued to one rigid part (the tags around a pot): one render component."""
+
+    markers: list[MarkerSpec]
+
+    def __iter__(self):
+        return iter(self.markers)
+
+    def __len__(self) -> int:
+        return len(self.markers)
+
+    def by_id(self, marker_id: int) -> MarkerSpec:
+        for m in self.markers:
+            if m.marker_id == marker_id:
+                return m
+        raise KeyError(f"no tag with id {marker_id} in {[m.marker_id for m in self.markers]}")
+
+
+@dataclass
 class Plant:
     name: str
     species: str
@@ -161,7 +180,7 @@ class Plant:
     components: list[Component]
     leaves: list[LeafTruth]
     pot: PotSpec
-    marker: MarkerSpec | None = None  # the plant's own marker, on the pot
+    marker: MarkerGroup | None = None  # the plant's own tags, around the pot
     meta: dict = field(default_factory=dict)
 
     def component(self, cid: int) -> Component:

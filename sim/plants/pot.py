@@ -1,4 +1,4 @@
-"""The pot, its soil and the plant's ArUco marker, in the plant frame (z = 0 the pot bottom).
+"""The pot, its soil and the plant's ArUco tags, in the plant frame (z = 0 the pot bottom).
 
 The pot is one closed surface of revolution: bottom, tapered outer wall, a rolled-out rim, the
 inner wall, and a floor hidden just under the soil, so the soil disc (its own component, for
@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sim.plants.model import MarkerSpec, Mesh, PotSpec
+from sim.plants.model import MarkerGroup, MarkerSpec, Mesh, PotSpec
 from sim.plants.tubes import revolve
 
 WALL = 0.004  # m pot wall thickness
@@ -55,16 +55,32 @@ def soil_mesh(pot: PotSpec, rng: np.random.Generator, segments: int = 72) -> Mes
     return mesh
 
 
-def pot_marker(pot: PotSpec, marker_id: int = 20, size: float = 0.03,
-               dictionary: str = "DICT_4X4_50") -> MarkerSpec:
-    """The plant's tag on the pot's −y side at 55 % of its height, face out (+z = −y of W),
-    printed upright (cv2.aruco frame: x to a viewer's right = +x of W, y up = +z of W);
-    3 mm clear of the wall at the tag's widest (top) edge."""
-    zc = 0.55 * pot.height
+POT_TAG_FIRST_ID = 20
+POT_TAG_COUNT = 4
+POT_TAG_SIZE = 0.04  # m, black-border side
+POT_TAG_HEIGHT = 0.55  # tag centre at this fraction of the pot's height
+
+
+def pot_tag(pot: PotSpec, marker_id: int, yaw: float, size: float = POT_TAG_SIZE,
+            dictionary: str = "DICT_4X4_50") -> MarkerSpec:
+    """One tag standing upright on the pot wall, facing out along (cos yaw, sin yaw, 0) of W,
+    printed upright (cv2.aruco frame: y up = +z of W, x = y × z, to a facing viewer's right);
+    its centre at 55 % of the pot's height, 3 mm clear of the wall at its widest (top) edge."""
+    zc = POT_TAG_HEIGHT * pot.height
     r = float(outer_radius(pot, zc + 0.5 * size))
+    out = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+    up = np.array([0.0, 0.0, 1.0])
     T = np.eye(4)
-    T[:3, 0] = [1.0, 0.0, 0.0]
-    T[:3, 1] = [0.0, 0.0, 1.0]
-    T[:3, 2] = [0.0, -1.0, 0.0]
-    T[:3, 3] = [0.0, -(r + MARKER_GAP), zc]
-    return MarkerSpec(dictionary, marker_id, size, T)
+    T[:3, 0], T[:3, 1], T[:3, 2] = np.cross(up, out), up, out
+    T[:3, 3] = (r + MARKER_GAP) * out + zc * up
+    return MarkerSpec(dictionary, int(marker_id), float(size), T)
+
+
+def pot_tags(pot: PotSpec, first_id: int = POT_TAG_FIRST_ID, count: int = POT_TAG_COUNT,
+             size: float = POT_TAG_SIZE, dictionary: str = "DICT_4X4_50") -> MarkerGroup:
+    """``count`` tags evenly around the pot: tag k (id ``first_id + k``) faces W's
+    −y rotated by 2πk/count about z, so tag ``first_id`` faces −y (the plant frame's yaw) and,
+    with four, every side of the pot shows one (a view from any angle sees a tag)."""
+    return MarkerGroup([
+        pot_tag(pot, first_id + k, -0.5 * np.pi + 2.0 * np.pi * k / count, size, dictionary)
+        for k in range(count)])

@@ -15,7 +15,7 @@ import functools
 import cv2
 import numpy as np
 
-from sim.plants.model import MarkerSpec, Material, Mesh
+from sim.plants.model import MarkerGroup, MarkerSpec, Material, Mesh
 from sim.render.camera import validate_pose
 
 TEXELS_PER_MODULE = 16  # a 4×4 marker is 8 modules with its quiet zone: 128 texels across
@@ -57,33 +57,66 @@ def _to_world(T: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return pts @ T[:3, :3].T + T[:3, 3]
 
 
-def marker_part(spec: MarkerSpec, T_world_parent: np.ndarray,
-                component_id: int) -> tuple[Mesh, Material]:
-    """A two-triangle quad carrying the marker print, front (CCW) face toward +z of the marker.
-
-    ``component_id`` only seeds the material; the caller pairs it with the mesh in its
-    ``(mesh, id, material)`` parts list.
-    """
+def _quad_local(spec: MarkerSpec) -> np.ndarray:
+    """The printed quad's corners BL, BR, TR, TL in the marker frame (quiet zone included)."""
     if not spec.size > 0:
         raise ValueError(f"marker size must be positive, got {spec.size}")
-    d = aruco_dictionary(spec.dictionary)
-    n = _modules(d)
+    n = _modules(aruco_dictionary(spec.dictionary))
     h = 0.5 * spec.size * (n + 2) / n
-    # BL, BR, TR, TL in the marker frame; uv: u along image columns, v down the rows
-    v = np.array([[-h, -h, 0.0], [h, -h, 0.0], [h, h, 0.0], [-h, h, 0.0]])
-    uv = np.array([[0.0, 1.0], [1.0, 1.0], [1.0, 0.0], [0.0, 0.0]])
-    faces = np.array([[0, 1, 2], [0, 2, 3]])
-    mesh = Mesh(_to_world(_T_world_marker(spec, T_world_parent), v), faces, uv)
-    mat = Material(kind="texture", color=PAPER, texture=marker_texture(spec.dictionary,
-                                                                       spec.marker_id),
-                   noise=0.0, specular=0.03, pattern_seed=int(component_id))
+    return np.array([[-h, -h, 0.0], [h, -h, 0.0], [h, h, 0.0], [-h, h, 0.0]])
+
+
+def _specs(marker) -> list[MarkerSpec]:
+    return [marker] if isinstance(marker, MarkerSpec) else list(marker)
+
+
+def marker_part(marker: MarkerSpec | MarkerGroup, T_world_parent: np.ndarray,
+                component_id: int) -> tuple[Mesh, Material]:
+    """Two-triangle quads carrying the marker prints, front (CCW) faces toward +z of each marker.
+
+    A :class:`MarkerGroup` (the tags around a pot) becomes one mesh whose texture is a square
+    atlas of the tags' prints (square, so the renderer's mip choice sees the same texel size
+    as for one tag).  ``component_id`` only seeds the material; the caller pairs it with the
+    mesh in its ``(mesh, id, material)`` parts list.
+    """
+    specs = _specs(marker)
+    if not specs:
+        raise ValueError("a marker group needs at least one marker")
+    if len({(s.dictionary, s.marker_id) for s in specs}) != len(specs):
+        raise ValueError(f"duplicate marker ids in {[s.marker_id for s in specs]}")
+    g = int(np.ceil(np.sqrt(len(specs))))  # atlas: g × g tiles
+    verts, uvs, faces = [], [], []
+    tiles = []
+    for k, spec in enumerate(specs):
+        tex = marker_texture(spec.dictionary, spec.marker_id)
+        if tiles and tex.shape != tiles[0].shape:
+            raise ValueError("markers in one group must share a dictionary's print size")
+        tiles.append(tex)
+        r, c = divmod(k, g)
+        u0, v0 = c / g, r / g
+        verts.append(_to_world(_T_world_marker(spec, T_world_parent), _quad_local(spec)))
+        uvs.append(np.array([[u0, v0 + 1 / g], [u0 + 1 / g, v0 + 1 / g], [u0 + 1 / g, v0],
+                             [u0, v0]]))
+        faces.append(np.array([[0, 1, 2], [0, 2, 3]]) + 4 * k)
+    if g == 1:
+        atlas = tiles[0]
+    else:
+        t = tiles[0].shape[0]
+        atlas = np.full((g * t, g * t), 255, np.uint8)
+        for k, tex in enumerate(tiles):
+            r, c = divmod(k, g)
+            atlas[r * t:(r + 1) * t, c * t:(c + 1) * t] = tex
+        atlas.setflags(write=False)
+    mesh = Mesh(np.concatenate(verts), np.concatenate(faces), np.concatenate(uvs))
+    mat = Material(kind="texture", color=PAPER, texture=atlas, noise=0.0, specular=0.03,
+                   pattern_seed=int(component_id))
     return mesh, mat
 
 
-def marker_scene_part(spec: MarkerSpec, T_world_parent: np.ndarray,
+def marker_scene_part(marker: MarkerSpec | MarkerGroup, T_world_parent: np.ndarray,
                       component_id: int) -> tuple[Mesh, int, Material]:
     """``marker_part`` as a ready ``(mesh, component_id, material)`` entry for RayScene."""
-    mesh, mat = marker_part(spec, T_world_parent, component_id)
+    mesh, mat = marker_part(marker, T_world_parent, component_id)
     return mesh, int(component_id), mat
 
 
@@ -97,3 +130,47 @@ def marker_corners_world(spec: MarkerSpec, T_world_parent: np.ndarray) -> np.nda
     """The black border's corners (4, 3) in the world, in cv2.aruco's order:
     top-left, top-right, bottom-right, bottom-left of the printed image."""
     return _to_world(_T_world_marker(spec, T_world_parent), marker_corners_local(spec))
+
+
+# ---- ChArUco calibration boards -----------------------------------------------------------
+
+
+@functools.lru_cache(maxsize=16)
+def charuco_texture(squares_x: int, squares_y: int, square: float, marker: float,
+                    dictionary: str, texels_per_square: int = 48) -> tuple[np.ndarray, float]:
+    """(square texture, its side in metres): the printed board centred on white paper with one
+    square of margin.  Square so the renderer's mip choice sees equal texel sizes both ways."""
+    board = cv2.aruco.CharucoBoard((int(squares_x), int(squares_y)), float(square),
+                                   float(marker), aruco_dictionary(dictionary))
+    t = int(texels_per_square)
+    img = board.generateImage((squares_x * t, squares_y * t), marginSize=0, borderBits=1)
+    side_sq = max(squares_x, squares_y) + 2
+    tex = np.full((side_sq * t, side_sq * t), 255, np.uint8)
+    x0, y0 = (side_sq - squares_x) * t // 2, (side_sq - squares_y) * t // 2
+    tex[y0:y0 + squares_y * t, x0:x0 + squares_x * t] = img
+    tex.setflags(write=False)
+    return tex, side_sq * square
+
+
+def charuco_part(squares_x: int, squares_y: int, square: float, marker: float,
+                 dictionary: str, T_world_board: np.ndarray,
+                 component_id: int) -> tuple[Mesh, int, Material]:
+    """A printed ChArUco board as one textured quad for RayScene.
+
+    Board frame = cv2.aruco's ChArUco object frame: origin at the chessboard's top-left
+    corner, x along the printed columns, y down the rows, z into the print; the printed face
+    looks toward −z.
+    """
+    tex, side = charuco_texture(squares_x, squares_y, square, marker, dictionary)
+    t_sq = tex.shape[0] / (side / square)  # texels per square
+    x0 = -((tex.shape[1] - squares_x * t_sq) // 2) / t_sq * square
+    y0 = -((tex.shape[0] - squares_y * t_sq) // 2) / t_sq * square
+    v = np.array([[x0, y0, 0.0], [x0 + side, y0, 0.0], [x0 + side, y0 + side, 0.0],
+                  [x0, y0 + side, 0.0]])  # TL TR BR BL of the paper
+    uv = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    faces = np.array([[0, 3, 2], [0, 2, 1]])  # normals toward −z: the printed side
+    T = validate_pose(T_world_board, "T_world_board")
+    mesh = Mesh(_to_world(T, v), faces, uv)
+    mat = Material(kind="texture", color=PAPER, texture=tex, noise=0.0, specular=0.03,
+                   pattern_seed=int(component_id))
+    return mesh, int(component_id), mat

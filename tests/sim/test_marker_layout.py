@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from reconstruction.marker_layout import POT_MARKER, TURNTABLE_RING, marker_corners_local
+from reconstruction.marker_layout import POT_TAGS, TURNTABLE_RING, marker_corners_local
 from sim.plants.generator import build_plant
 from sim.render.markers import marker_corners_local as sim_corners_local
 from sim.render.markers import marker_corners_world
@@ -26,10 +26,14 @@ def test_corner_convention_matches_the_renderer():
     np.testing.assert_allclose(marker_corners_local(spec.size), sim_corners_local(spec))
 
 
-def test_pot_marker_matches_the_sim_plants():
+def test_pot_tags_match_the_sim_plants():
     for name in ("pepper-1", "anthurium", "croton"):
-        m = build_plant(name, 0).marker
-        assert (m.dictionary, m.marker_id, m.size) == (
-            POT_MARKER.dictionary, POT_MARKER.marker_id, POT_MARKER.size)
-        R = m.T_parent_marker[:3, :3]  # upright, facing the plant frame's −y
-        np.testing.assert_allclose(R, [[1, 0, 0], [0, 0, -1], [0, 1, 0]], atol=1e-12)
+        tags = build_plant(name, 0).marker
+        assert [m.marker_id for m in tags] == list(POT_TAGS.ids)
+        T0 = tags.by_id(POT_TAGS.first_id).T_parent_marker
+        np.testing.assert_allclose(T0[:3, :3], [[1, 0, 0], [0, 0, -1], [0, 1, 0]], atol=1e-12)
+        d, h = float(np.hypot(*T0[:2, 3])), float(T0[2, 3])
+        for m in tags:
+            assert (m.dictionary, m.size) == (POT_TAGS.dictionary, POT_TAGS.size)
+            np.testing.assert_allclose(POT_TAGS.T_plant_tag(m.marker_id, d, h),
+                                       m.T_parent_marker, atol=1e-12)

@@ -225,23 +225,27 @@ def test_break_angles_by_species(plants):
 
 
 @pytest.mark.parametrize("name", list(PAPER))
-def test_pot_marker(plants, name):
+def test_pot_tags(plants, name):
     p = plants[name]
-    m = p.marker
-    assert (m.dictionary, m.marker_id, m.size) == ("DICT_4X4_50", 20, 0.03)
-    R, c = m.T_parent_marker[:3, :3], m.T_parent_marker[:3, 3]
-    np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
-    assert np.linalg.det(R) == pytest.approx(1.0)
-    np.testing.assert_allclose(R[:, 2], [0, -1, 0], atol=1e-12)  # face out along −y
-    np.testing.assert_allclose(R[:, 1], [0, 0, 1], atol=1e-12)  # printed upright: y up
-    assert R[2, 0] == 0.0  # x horizontal
-    assert c[2] == pytest.approx(0.55 * p.pot.height)
-    s = m.size / 2
-    for x in (-s, s):
-        for y in (-s, s):
-            q = R @ [x, y, 0] + c
-            gap = np.hypot(q[0], q[1]) - float(outer_radius(p.pot, q[2]))
-            assert gap >= 0.003 - 1e-9
+    assert [m.marker_id for m in p.marker] == [20, 21, 22, 23]
+    for k, m in enumerate(p.marker):
+        assert (m.dictionary, m.size) == ("DICT_4X4_50", 0.04)
+        R, c = m.T_parent_marker[:3, :3], m.T_parent_marker[:3, 3]
+        np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
+        assert np.linalg.det(R) == pytest.approx(1.0)
+        a = -np.pi / 2 + k * np.pi / 2  # tag 20 faces −y, then every quarter turn
+        np.testing.assert_allclose(R[:, 2], [np.cos(a), np.sin(a), 0], atol=1e-12)  # face out
+        np.testing.assert_allclose(R[:, 1], [0, 0, 1], atol=1e-12)  # printed upright: y up
+        assert abs(R[2, 0]) < 1e-12  # x horizontal
+        assert c[2] == pytest.approx(0.55 * p.pot.height)
+        s = m.size / 2
+        for x in (-s, s):
+            for y in (-s, s):
+                q = R @ [x, y, 0] + c
+                gap = np.hypot(q[0], q[1]) - float(outer_radius(p.pot, q[2]))
+                assert gap >= 0.003 - 1e-9
+        # the print (quiet zone included) stays under the rim
+        assert c[2] + s * 8 / 6 < p.pot.height - 0.012
 
 
 def test_unknown_preset_names_itself_and_the_valid_ones():

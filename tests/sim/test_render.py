@@ -6,7 +6,8 @@ import pytest
 
 from drivers.interfaces import CameraIntrinsics
 from sim import ids
-from sim.plants.model import MarkerSpec, Material, Mesh
+from sim.plants.model import MarkerGroup, MarkerSpec, Material, Mesh, PotSpec
+from sim.plants.pot import pot_tags
 from sim.render.camera import PinholeCamera, look_at
 from sim.render.contact_sheet import contact_sheet
 from sim.render.markers import (
@@ -224,6 +225,28 @@ def test_marker_on_turntable_is_detected_at_its_true_corners():
         errs[i] = np.linalg.norm(c.reshape(4, 2) - truth, axis=1)
     assert errs[front].max() < 1.5, errs[front]  # same corner order as cv2.aruco, too
     assert np.median(np.concatenate(list(errs.values()))) < 1.0
+
+
+def test_pot_tags_render_as_one_part_and_read_at_their_true_corners():
+    pot = PotSpec(radius_bottom=0.05, radius_top=0.065, height=0.11, soil_depth=0.015)
+    tags = pot_tags(pot)
+    mesh, mat = marker_part(tags, np.eye(4), ids.POT_MARKER)
+    assert len(mesh.faces) == 2 * len(tags) and mat.texture.shape == (256, 256)  # 2×2 atlas
+    with pytest.raises(ValueError, match="duplicate"):
+        marker_part(MarkerGroup([tags.markers[0], tags.markers[0]]), np.eye(4), 1)
+    scene = RayScene([marker_scene_part(tags, np.eye(4), ids.POT_MARKER)] + lightbox_parts())
+    intr = CameraIntrinsics(640, 360, 540.0, 540.0, 321.3, 179.1, (-0.12, 0.05, 5e-4, -3e-4, 0))
+    det = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50),
+                                  cv2.aruco.DetectorParameters())
+    for k, m in enumerate(tags):  # look at each tag from the side it faces
+        target = m.T_parent_marker[:3, 3]
+        cam = PinholeCamera(intr, look_at(target + 0.35 * m.T_parent_marker[:3, 2], target))
+        res = scene.render(cam, rng=np.random.default_rng(k))
+        corners, found, _ = det.detectMarkers(cv2.cvtColor(res.rgb, cv2.COLOR_RGB2GRAY))
+        assert found is not None and m.marker_id in found.ravel(), (k, found)
+        c = corners[list(found.ravel()).index(m.marker_id)].reshape(4, 2)
+        truth = cam.project(marker_corners_world(m, np.eye(4)))
+        assert np.linalg.norm(c - truth, axis=1).max() < 1.5
 
 
 def test_lightbox_is_open_toward_the_cameras():

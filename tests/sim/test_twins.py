@@ -115,7 +115,7 @@ def test_capture_sees_the_plant(station):
     left, _ = station.stereo_cameras[0].capture()
     truth = station.world.last_truth[station.stereo_cameras[0].left.name]
     plant = (truth.ids >= 1) & (truth.ids <= 999)
-    assert 0.03 < plant.mean() < 0.7
+    assert 0.02 < plant.mean() < 0.7  # croton, small in the lower-left eye; pot tags hide some
     assert left.image.dtype == np.uint8
 
 

@@ -1,0 +1,67 @@
+"""`botanybot calibrate`: scan (or take a scan folder), calibrate, mask → a capture dataset."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def register(sub) -> None:
+    c = sub.add_parser(
+        "calibrate",
+        help="calibrate a plant-on scan and write its capture dataset (scans first if no "
+             "SCAN_DIR)",
+        description="With SCAN_DIR (the output of `botanybot scan`): calibrate it and write "
+                    "calibration.json and the nerfstudio dataset (transforms.json in the plant "
+                    "frame, images/, masks/) into --out.  Without: scan first into OUT/scan "
+                    "(resumed if there), then write the dataset into OUT/capture.  A finished "
+                    "output is kept, never overwritten.")
+    c.add_argument("scan_dir", nargs="?", type=Path, default=None, metavar="SCAN_DIR")
+    c.add_argument("--station", type=Path, default=None, help="station file (default: simulated)")
+    c.add_argument("--plant", default=None, help="simulated station only: the built-in plant")
+    c.add_argument("--out", type=Path, required=True)
+    c.add_argument("--stops", type=int, default=24, help="stops when scanning first")
+    c.add_argument("--masking", choices=("lightbox", "sam2", "none"), default="lightbox")
+    c.add_argument("--sam2-checkpoint", type=Path, default=None,
+                   help="local SAM 2 checkpoint (with --masking sam2); never downloaded")
+    c.add_argument("--tag-distance", type=float, default=None,
+                   help="m, pot tag centre to pot axis (default: fitted)")
+    c.add_argument("--tag-height", type=float, default=None,
+                   help="m, pot tag centre above the pot bottom (default: fitted, pot on plate)")
+    c.set_defaults(func=_calibrate)
+
+
+def _calibrate(args) -> int:
+    from reconstruction.calibration import CalibrationError
+    from reconstruction.capture import (
+        CALIBRATION_FILE,
+        build_capture,
+        camera_model_from_devices,
+        write_camera_model,
+    )
+    from reconstruction.dataset import read_dataset
+    from reconstruction.masking import MaskingError
+    from station.scan import scan
+    from station.station_file import open_station
+
+    scan_dir = args.scan_dir
+    out = args.out if scan_dir is not None else args.out / "capture"
+    if scan_dir is not None and not (scan_dir / "frames.jsonl").is_file():
+        raise FileNotFoundError(f"{scan_dir}: not a scan folder (no frames.jsonl)")
+    with open_station(args.station, plant=args.plant, with_arm=False) as st:
+        cameras = camera_model_from_devices(st.stereo_cameras)
+        if scan_dir is None:
+            scan_dir = args.out / "scan"
+            scan(st.scan_turntable, st.stereo_cameras, scan_dir, stops=args.stops)
+    try:
+        write_camera_model(scan_dir, cameras)
+        path = build_capture(scan_dir, out, cameras=cameras, masking=args.masking,
+                             sam2_checkpoint=args.sam2_checkpoint,
+                             tag_distance=args.tag_distance, tag_height=args.tag_height)
+    except (CalibrationError, MaskingError, FileExistsError) as e:
+        raise ValueError(str(e)) from e
+    ds = read_dataset(path.parent, validate=False)
+    m = ds.meta
+    print(f"{len(ds)} views in {path.parent} ({m.get('views_derived', 0)} with derived poses; "
+          f"the paper's drop-on-miss rule keeps {m.get('views_paper_rule', '?')}); "
+          f"calibration in {path.parent / CALIBRATION_FILE}")
+    return 0
