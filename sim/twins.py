@@ -76,7 +76,9 @@ class SimTurntable(_SimLifecycle, Turntable):
         self.max_speed, self.max_accel, self.settle_time = max_speed, max_accel, settle_time
         self.repeatability = np.deg2rad(repeatability_deg)
         self.ticks_per_rev = int(ticks_per_rev)
-        self.rng = rng or np.random.default_rng(0)
+        # Noise is a function of (device seed, target), not of how many moves came before, so a
+        # station process that was killed and restarted sees the same plate poses again.
+        self._seed = int((rng or np.random.default_rng(0)).integers(2**62))
         self.faults = faults or FaultPlan()
         self._ticks = 0
         self.moves = 0
@@ -109,9 +111,11 @@ class SimTurntable(_SimLifecycle, Turntable):
             )
         self._ticks += int(round(delta / TWO_PI * self.ticks_per_rev))
         self.world.clock.advance(duration)
+        target = int(self._ticks % self.ticks_per_rev)
+        landing = np.random.default_rng((self._seed, target))
         error = float(
             np.clip(
-                self.rng.normal(0.0, self.repeatability / 3.0),
+                landing.normal(0.0, self.repeatability / 3.0),
                 -self.repeatability,
                 self.repeatability,
             )
@@ -162,7 +166,9 @@ class SimCamera(_SimLifecycle, Camera):
         world.check_camera_view(name, self.camera, site)
         self.exposure = float(exposure)
         self.nominal_exposure = float(exposure)
-        self.rng = rng or np.random.default_rng(0)
+        # Sensor noise is drawn from (device seed, plate angle), not from a stream that counts
+        # earlier captures: a restarted process re-capturing a stop gets the same image.
+        self._seed = int((rng or np.random.default_rng(0)).integers(2**62))
         self.faults = faults or FaultPlan()
         self.frames_taken = 0
 
@@ -186,10 +192,16 @@ class SimCamera(_SimLifecycle, Camera):
         frame.timestamp = self.world.clock.advance(self.exposure + self.readout_time)
         return frame
 
+    def _noise_rng(self) -> np.random.Generator:
+        plate_urad = int(round(self.world.sites[self.site].angle * 1e6))
+        exposure_us = int(round(self.exposure * 1e6))
+        return np.random.default_rng((self._seed, plate_urad, exposure_us))
+
     def _expose(self) -> Frame:
         """Render what the eye sees now; the caller advances the clock."""
         result = self.world.render(
-            self.site, self.name, self.camera, self.exposure / self.nominal_exposure, self.rng
+            self.site, self.name, self.camera, self.exposure / self.nominal_exposure,
+            self._noise_rng(),
         )
         self.frames_taken += 1
         return Frame(
