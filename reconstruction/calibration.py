@@ -11,6 +11,8 @@ turntable lands within its repeatability, ±0.1°; δ_k is shared by all eyes at
 kept small by a prior of that size).  All detections of all stops and all eyes are fitted
 jointly (Levenberg–Marquardt on reprojection error, lens distortion included), so a view whose
 markers are hidden (by the plant, say) still gets its pose from the fit: nothing is dropped.
+A stereo camera's right eye can be tied to its left by the factory extrinsics, so the pair
+shares one pose (an eye that sees no marker at all then still gets one).
 
 The plant frame W (origin at the pot's bottom centre, z up = turntable z, the first pot tag
 facing W's −y) is fitted in the turntable frame from every detection of the tags around the
@@ -303,6 +305,9 @@ class PlantFrameEstimate:
     rms_px: float
     corner_bias_px: float = 0.0  # inward shift of detected corners (the ring fit's or refitted)
     fitted: list[str] = field(default_factory=list)  # which parameters were fitted
+    # formal 1σ from the fit (corner noise taken as independent, so somewhat optimistic)
+    yaw_sigma_deg: float = float("nan")
+    xy_sigma_m: float = float("nan")
 
     def summary(self) -> dict:
         return {
@@ -314,6 +319,8 @@ class PlantFrameEstimate:
             "detections_rejected": self.detections_rejected,
             "rms_px": round(self.rms_px, 4),
             "fitted": self.fitted,
+            "yaw_sigma_deg": round(self.yaw_sigma_deg, 5),
+            "xy_sigma_m": round(self.xy_sigma_m, 7),
         }
 
 
@@ -746,6 +753,14 @@ def estimate_plant_frame(
         if len(keep) == len(used) or len(keep) < min_detections:
             break
         used = keep
+    r = all_res(p, used)
+    J = np.zeros((len(r), len(active)))
+    for c, a in enumerate(active):
+        dp = np.zeros(len(p))
+        dp[a] = 1e-7
+        J[:, c] = (all_res(p + dp, used) - all_res(p - dp, used)) / 2e-7
+    dof = max(len(r) - len(active), 1)
+    cov = (r @ r / dof) * np.linalg.pinv(J.T @ J)
     T_tp = _plant_pose(p[0], p[1], p[5], p[2])
     est = PlantFrameEstimate(
         T_turntable_plant=T_tp,
@@ -758,6 +773,8 @@ def estimate_plant_frame(
         corner_bias_px=float(p[6]),
         fitted=[("x", "y", "yaw", "tag_distance", "tag_height", "pot_bottom_z",
                  "corner_bias")[a] for a in active],
+        yaw_sigma_deg=float(np.degrees(np.sqrt(cov[2, 2]))),
+        xy_sigma_m=float(np.sqrt(cov[0, 0] + cov[1, 1])),
     )
     calib.T_turntable_plant = T_tp
     calib.plant = est

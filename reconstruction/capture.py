@@ -289,15 +289,15 @@ def dataset_from_scan(scan_dir: str | Path, calibration_dir: str | Path | None,
     out = Path(out_dir)
     if _adopt(out):
         return out / "transforms.json"
+    ref_path = None if calibration_dir is None else Path(calibration_dir) / CALIBRATION_FILE
+    if ref_path is not None and not ref_path.is_file():
+        raise FileNotFoundError(f"{ref_path}: no calibration there")
     cameras = cameras or read_camera_model(scan_dir)
     masker = masker if masker is not None else make_masker(masking, sam2_checkpoint)
     calib, frames, views = calibrate_views(scan_dir, cameras, tag_distance=tag_distance,
                                            tag_height=tag_height, need_plant=True)
     drift = {}
-    if calibration_dir is not None:
-        ref_path = Path(calibration_dir) / CALIBRATION_FILE
-        if not ref_path.is_file():
-            raise FileNotFoundError(f"{ref_path}: no calibration there")
+    if ref_path is not None:
         drift = eye_drift(calib, json.loads(ref_path.read_text()))
         moved = {e: d for e, d in drift.items() if d[0] > max_drift_mm or d[1] > max_drift_deg}
         if moved:

@@ -168,6 +168,7 @@ def evaluate_plant(station_cfg: dict, plant: str, stops: int = 24, seed: int | N
         "pot_tag_detections_rejected": plant_est.detections_rejected,
         "pot_tag_ids_seen": plant_est.tag_ids_seen,
         "pot_tag_rms_px": plant_est.rms_px,
+        "plant_yaw_sigma_deg": plant_est.yaw_sigma_deg,
         "capture_seconds": capture_s,
         "calibrate_seconds": calib_s,
     }
@@ -200,6 +201,7 @@ def run(station_cfg: dict, plants=("pepper-1", "anthurium", "croton"), json_path
              f"{fig['median_deg']:.3f} / {fig['worst_deg']:.3f} °  (≤ 0.1 / ≤ 0.3)"),
             ("  plant frame error",
              f"{fig['plant_frame_mm']:.2f} mm, {fig['plant_frame_deg']:.3f} °"
+             f" (fit's yaw 1σ {fig['plant_yaw_sigma_deg']:.3f} °)"
              f" ({fig['pot_tag_detections']} pot-tag detections, {fig['pot_tag_rms_px']:.2f} px)"),
             ("  ring reprojection RMS",
              ", ".join(f"{e} {v:.2f}" for e, v in fig["rms_px"].items()) + " px"),

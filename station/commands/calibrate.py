@@ -23,6 +23,8 @@ def register(sub) -> None:
     c.add_argument("--masking", choices=("lightbox", "sam2", "none"), default="lightbox")
     c.add_argument("--sam2-checkpoint", type=Path, default=None,
                    help="local SAM 2 checkpoint (with --masking sam2); never downloaded")
+    c.add_argument("--check-against", type=Path, default=None, metavar="CALIB_DIR",
+                   help="an earlier pass's calibration folder: refuse if a camera moved")
     c.add_argument("--tag-distance", type=float, default=None,
                    help="m, pot tag centre to pot axis (default: fitted)")
     c.add_argument("--tag-height", type=float, default=None,
@@ -34,8 +36,8 @@ def _calibrate(args) -> int:
     from reconstruction.calibration import CalibrationError
     from reconstruction.capture import (
         CALIBRATION_FILE,
-        build_capture,
         camera_model_from_devices,
+        dataset_from_scan,
         write_camera_model,
     )
     from reconstruction.dataset import read_dataset
@@ -54,9 +56,9 @@ def _calibrate(args) -> int:
             scan(st.scan_turntable, st.stereo_cameras, scan_dir, stops=args.stops)
     try:
         write_camera_model(scan_dir, cameras)
-        path = build_capture(scan_dir, out, cameras=cameras, masking=args.masking,
-                             sam2_checkpoint=args.sam2_checkpoint,
-                             tag_distance=args.tag_distance, tag_height=args.tag_height)
+        path = dataset_from_scan(scan_dir, args.check_against, out, cameras=cameras,
+                                 masking=args.masking, sam2_checkpoint=args.sam2_checkpoint,
+                                 tag_distance=args.tag_distance, tag_height=args.tag_height)
     except (CalibrationError, MaskingError, FileExistsError) as e:
         raise ValueError(str(e)) from e
     ds = read_dataset(path.parent, validate=False)

@@ -86,6 +86,10 @@ def test_calibrate_writes_a_posed_masked_dataset_and_keeps_it(scanned, tmp_path,
     before = {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file()}
     assert main(["calibrate", str(scan_dir), "--out", str(out)]) == 0
     assert before == {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file()}
+    # checked against a calibration folder that is not there: a clear error
+    assert main(["calibrate", str(scan_dir), "--out", str(tmp_path / "c2"),
+                 "--check-against", str(tmp_path / "nope")]) == 2
+    assert "no calibration there" in capsys.readouterr().err
 
 
 def test_refuses_a_folder_with_other_things_and_a_non_scan(scanned, tmp_path, capsys):
