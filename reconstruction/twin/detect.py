@@ -1,0 +1,59 @@
+"""Which segments are leaves.
+
+``paper_rule``: the paper's rule over all clusters — reject the three bottom-most, the two
+tallest and those under 100 points; the rest are leaves.  ``is_leaf``: ours — a blade region
+is a leaf if it is a sheet of plausible leaf size with enough points, joined to (or next to)
+the plant's stem structure; a cloud with no stem structure has no leaves.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+PAPER_MIN_POINTS = 100
+MIN_POINTS = 15
+MIN_EXTENT, MAX_EXTENT = 0.005, 0.6  # m, leaf sizes we accept
+MAX_GLOBAL_THICKNESS = 0.35  # sqrt(λ3/λ1) of the whole region: a sheet, however bent
+NOISE_EXTENT = 10.0  # a leaf is at least this many times longer than the surface spread
+NEAR_STEM = 0.02  # m: a blade this close to the stem structure counts as attached
+
+
+@dataclass
+class Segment:
+    """A cluster as the detectors see it."""
+
+    key: int
+    points: np.ndarray  # (n, 3) in W
+    kind: str  # what the segmentation thinks: "pot", "soil", "stem", "blade"
+    attached: bool = False  # touches or nearly touches a tube
+    stem_distance: float = float("inf")
+
+
+def paper_rule(segments: list[Segment]) -> set[int]:
+    """Keys of the segments the paper's rule calls leaves."""
+    segs = [s for s in segments if len(s.points)]
+    bottom = sorted(segs, key=lambda s: float(s.points[:, 2].min()))[:3]
+    tall = sorted(segs, key=lambda s: -float(np.ptp(s.points[:, 2])))[:2]
+    out = {s.key for s in bottom} | {s.key for s in tall}
+    return {s.key for s in segs if s.key not in out and len(s.points) >= PAPER_MIN_POINTS}
+
+
+def leaf_score(seg: Segment, have_stems: bool, spread: float = 0.0) -> float:
+    """0 (not a leaf) … 1; 0 whenever a hard condition fails.  ``spread`` is the cloud's
+    surface noise (m): a patch must be many times longer than it to be trusted as a sheet."""
+    if seg.kind != "blade" or len(seg.points) < MIN_POINTS or not have_stems:
+        return 0.0
+    p = seg.points - seg.points.mean(0)
+    ev = np.linalg.svd(p, compute_uv=False) ** 2 / len(p)
+    extent = float(np.ptp(p @ np.linalg.svd(p, full_matrices=False)[2][0]))
+    if not (max(MIN_EXTENT, NOISE_EXTENT * spread) <= extent <= MAX_EXTENT):
+        return 0.0
+    thickness = float(np.sqrt(ev[2] / max(ev[0], 1e-18)))
+    if thickness > MAX_GLOBAL_THICKNESS:
+        return 0.0
+    if not seg.attached and seg.stem_distance > NEAR_STEM:
+        return 0.0
+    s = 1.0 - thickness / MAX_GLOBAL_THICKNESS
+    return float(np.clip(0.5 + 0.5 * s, 0.0, 1.0) * min(1.0, len(seg.points) / 50.0) ** 0.25)

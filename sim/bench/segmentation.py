@@ -1,0 +1,156 @@
+"""Segmentation benchmark: the twin against the simulated plants' truth (paper Table II).
+
+Per preset and source — point clouds sampled from the true surfaces, and reconstructions
+(a ``splats.ply`` per preset, if given with ``--splats DIR``) — it runs ``analyze`` twice:
+ours (our detector and surface measures) and the paper's (its detection rule, box and
+ellipse measures), and reports leaves segmented / detected, false detections and the MAE /
+MRE of length, width, area and height.  It also times ``analyze`` on a 30 000-point cloud.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from reconstruction.twin import analyze
+from reconstruction.twin.ply import write_ply
+from sim.bench import format_table, write_json
+from sim.plants.generator import build_plant
+from sim.plants.presets import preset_names
+from sim.twin_eval import DENSITY, NOISE, evaluate, sample_cloud, truth_for_points
+
+METHODS = {"ours": ("ours", "surface"), "paper": ("paper", "paper")}
+
+
+def _row(name, src, method, ev, secs) -> tuple[str, str]:
+    def f(k, fmt):
+        v = ev.get(k)
+        return "  n/a" if v is None else format(v, fmt)
+
+    return (f"{name:16s} {src:6s} {method:5s}",
+            f"seg {ev['segmented']:3d}/{ev['true_leaves']:<3d} det {ev['detected']:3d}/"
+            f"{ev['true_leaves']:<3d} false {ev['false_detections']:2d}  "
+            f"L {f('length_mae', '5.2f')}/{f('length_mre_pct', '4.1f')}%  "
+            f"W {f('width_mae', '5.2f')}/{f('width_mre_pct', '4.1f')}%  "
+            f"A {f('area_mae', '5.2f')}/{f('area_mre_pct', '4.1f')}%  "
+            f"H {f('height_mae', '4.2f')}  {secs:5.1f} s")
+
+
+def _totals(per: list[dict]) -> dict:
+    t = sum(e["true_leaves"] for e in per)
+    out = {"true_leaves": t, "segmented": sum(e["segmented"] for e in per),
+           "detected": sum(e["detected"] for e in per),
+           "false_detections": sum(e["false_detections"] for e in per)}
+    out["segmented_pct"] = 100.0 * out["segmented"] / max(t, 1)
+    out["detected_pct"] = 100.0 * out["detected"] / max(t, 1)
+    leaves = [lf for e in per for lf in e["leaves"]]
+    for k, sc in (("length", 100.0), ("width", 100.0), ("area", 1e4), ("height", 100.0)):
+        est = np.array([lf[k][0] for lf in leaves], float)
+        tru = np.array([lf[k][1] for lf in leaves], float)
+        ok = np.isfinite(est)
+        out[f"{k}_mae"] = float(np.abs(est[ok] - tru[ok]).mean() * sc) if ok.any() else None
+        out[f"{k}_mre_pct"] = (float((np.abs(est[ok] - tru[ok]) / tru[ok]).mean() * 100)
+                               if ok.any() else None)
+    return out
+
+
+def timing_30k(seed: int = 0) -> dict:
+    """Seconds for ``analyze`` (read, segment, measure, no writing) on a 30 000-point cloud."""
+    p = build_plant("pepper-1")
+    full = sample_cloud(p, DENSITY, NOISE, seed)
+    rng = np.random.default_rng(seed)
+    pick = rng.choice(len(full.points), 30000, replace=False)
+    with tempfile.TemporaryDirectory() as d:
+        f = Path(d) / "cloud30k.ply"
+        write_ply(f, full.points[pick], full.colors[pick])
+        t0 = time.perf_counter()
+        tw = analyze(f, None)
+        secs = time.perf_counter() - t0
+    return {"points": 30000, "seconds": round(secs, 2), "leaves": len(tw.leaves()),
+            "plant": "pepper-1"}
+
+
+def run(plants=None, json_path=None, *, density=DENSITY, noise=NOISE, seed=0,
+        splats: Path | None = None) -> dict:
+    plants = list(plants or preset_names())
+    rows, fig = [], {"sampled": {m: {} for m in METHODS}, "reconstruction": {m: {} for m in
+                                                                          METHODS}}
+    recon_note = None
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in plants:
+            p = build_plant(name)
+            s = sample_cloud(p, density, noise, seed)
+            f = Path(tmp) / f"{name}.ply"
+            write_ply(f, s.points, s.colors)
+            sources = [("sampled", f, s.truth)]
+            sp = None if splats is None else Path(splats) / name / "splats.ply"
+            if sp is not None and sp.exists():
+                from reconstruction.twin.loading import load_cloud
+
+                c = load_cloud(sp)
+                truth = np.full(c.n_input, -1)
+                truth[c.keep] = truth_for_points(p, c.points)
+                sources.append(("recon", sp, truth))
+            for src, path, truth in sources:
+                for m, (det, meas) in METHODS.items():
+                    t0 = time.perf_counter()
+                    tw = analyze(path, None, detector=det, measure=meas)
+                    secs = time.perf_counter() - t0
+                    ev = evaluate(p, truth, tw)
+                    ev["seconds"] = round(secs, 2)
+                    ev["points"] = int(len(truth))
+                    key = "sampled" if src == "sampled" else "reconstruction"
+                    fig[key][m][name] = ev
+                    rows.append(_row(name, src, m, ev, secs))
+    for key in ("sampled", "reconstruction"):
+        for m in METHODS:
+            if fig[key][m]:
+                fig[key][m]["total"] = _totals(list(fig[key][m].values()))
+                t = fig[key][m]["total"]
+
+                def g(k, fmt, t=t):
+                    return "n/a" if t[k] is None else format(t[k], fmt)
+
+                n_pl = len(fig[key][m]) - 1
+                rows.append((f"{'TOTAL':16s} {key[:6]:6s} {m:5s}",
+                             f"seg {t['segmented_pct']:.1f}%  det {t['detected_pct']:.1f}%  "
+                             f"false {t['false_detections']}  L {g('length_mae', '.2f')} cm  "
+                             f"W {g('width_mae', '.2f')} cm  A {g('area_mre_pct', '.1f')}%  "
+                             f"H {g('height_mae', '.2f')} cm  ({n_pl} of {len(plants)} plants)"))
+    missing = [n for n in plants if n not in fig["reconstruction"]["ours"]]
+    if missing and any(fig["reconstruction"][m] for m in METHODS):
+        fig["reconstruction"]["missing"] = missing
+        rows.append(("reconstruction rows", f"no splats.ply for: {', '.join(missing)}"))
+    if not any(fig["reconstruction"][m] for m in METHODS):
+        recon_note = ("not available: no splats.ply per preset was given (--splats DIR); "
+                      "reconstruction/splats did not produce reconstructions of the presets "
+                      "for this run")
+        fig["reconstruction"] = {"available": False, "reason": recon_note}
+        rows.append(("reconstruction rows", recon_note))
+    fig["timing_30k"] = timing_30k(seed)
+    rows.append(("analyze 30 000 points", f"{fig['timing_30k']['seconds']:.1f} s "
+                                         "(target ≤ 30 s on 2 cores)"))
+    rows.append(("targets", "seg ≥ 95 %, det ≥ 95 %, L MAE ≤ 0.5 cm, W MAE ≤ 0.4 cm, "
+                            "A MRE ≤ 10 %"))
+    print(format_table(rows, "bench segmentation (MAE cm / MRE %)"))
+    settings = {"plants": plants, "density_per_m2": density, "noise_rms_m": noise,
+                "seed": seed, "splats": None if splats is None else str(splats),
+                "methods": {k: {"detector": v[0], "measure": v[1]} for k, v in METHODS.items()}}
+    return write_json(json_path, "segmentation", settings, fig)
+
+
+def register(benchsub, load_station_cfg) -> None:
+    b = benchsub.add_parser("segmentation", help="twin segmentation, detection and measures "
+                                                 "against plant truth (Table II)")
+    b.add_argument("plants", nargs="*", default=None)
+    b.add_argument("--json", type=Path, default=None, help="write the figures here as JSON")
+    b.add_argument("--density", type=float, default=DENSITY, help="points per m²")
+    b.add_argument("--noise", type=float, default=NOISE, help="m RMS of the point noise")
+    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--splats", type=Path, default=None,
+                   help="directory with <preset>/splats.ply reconstructions to score too")
+    b.set_defaults(func=lambda a: run(a.plants or None, a.json, density=a.density,
+                                      noise=a.noise, seed=a.seed, splats=a.splats) and 0)
