@@ -1,0 +1,24 @@
+"""Render a splat model into a view (training, evaluation, or any camera from a PLY)."""
+
+from __future__ import annotations
+
+import torch
+
+from reconstruction.splats.rasterize import rasterization
+
+
+def render_view(params, viewmat: torch.Tensor, K: torch.Tensor, width: int, height: int, *,
+                sh_degree: int, background: torch.Tensor | None = None,
+                backend: str = "cpu", eps2d: float = 0.3):
+    """``params``: a dict of raw tensors (or a :class:`Splats`) → (rgb [H,W,3], alpha [H,W,1],
+    meta)."""
+    p = params if isinstance(params, dict) else params.tensors()
+    dev = p["means"].device
+    k = (sh_degree + 1) ** 2
+    coeffs = torch.cat([p["sh0"], p["shN"][:, : k - 1]], 1)
+    bg = None if background is None else background.to(dev)[None]
+    rgb, alpha, meta = rasterization(
+        p["means"], p["quats"], torch.exp(p["log_scales"]), torch.sigmoid(p["logit_opacities"]),
+        coeffs, viewmat.to(dev)[None], K.to(dev)[None], width, height, sh_degree=sh_degree,
+        backgrounds=bg, backend=backend, eps2d=eps2d)
+    return rgb[0], alpha[0], meta
