@@ -19,7 +19,6 @@ from typing import Protocol
 
 import numpy as np
 import pinocchio as pin
-import yaml
 
 from drivers.config_files import config_path
 from drivers.interfaces import (
@@ -35,6 +34,7 @@ from drivers.interfaces import (
     JointTrajectory,
     SafetyViolation,
 )
+from drivers.ring_tool import load_ring_tool_config
 from sim.clock import SimClock
 from sim.contacts import Capsule, Obstacle, capsule_contacts
 from sim.faults import FaultPlan
@@ -85,17 +85,6 @@ def read_link_capsules(urdf: Path) -> list[LinkCapsule]:
             out.append(LinkCapsule(link.get("name"), col.get("name", f"collision_{k}"),
                                    xyz - half, xyz + half, float(cyl.get("radius"))))
     return out
-
-
-def load_ring_tool_config(path: Path | str | None = None) -> dict:
-    """The ring tool's geometry (``config/robots/ring_tool.yaml``), with ``T_flange_tcp`` as 4×4."""
-    p = Path(path) if path is not None else config_path("robots", "ring_tool.yaml")
-    cfg = yaml.safe_load(p.read_text())
-    T = np.asarray(cfg["T_flange_tcp"], dtype=np.float64)
-    if T.shape != (4, 4) or not np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-9):
-        raise ValueError(f"{p}: T_flange_tcp must be a 4×4 rigid transform")
-    cfg["T_flange_tcp"] = T
-    return cfg
 
 
 class SimArm(Arm):

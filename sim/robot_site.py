@@ -116,3 +116,11 @@ def attach_arm(station, insp_cfg: dict) -> None:
         handle_length=float(tool_geometry["handle"]["length"])))
     arm.env = PlantContactEnvironment(world, arm, "inspection", tool.links)
     station.arm, station.tool = arm, tool
+    board = insp_cfg.get("calibration_board")
+    if board:  # {geometry: robots/calibration_board.yaml}: clamped on the flange for hand-eye
+        from plans.hand_eye_board import load_calibration_board
+        from sim.arm_marker import mount_calibration_board
+
+        geometry = board.get("geometry", "robots/calibration_board.yaml") if isinstance(
+            board, dict) else "robots/calibration_board.yaml"
+        mount_calibration_board(station, load_calibration_board(config_path(geometry)))

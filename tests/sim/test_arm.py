@@ -18,7 +18,8 @@ from drivers.interfaces import (
     NotConnected,
     SafetyViolation,
 )
-from sim.arm import ObstacleEnvironment, SimArm, SimRingTool, load_ring_tool_config
+from drivers.ring_tool import load_ring_tool_config
+from sim.arm import ObstacleEnvironment, SimArm, SimRingTool
 from sim.contacts import (
     BoxObstacle,
     CylinderObstacle,

@@ -1,0 +1,351 @@
+"""The collision world: the arm's capsules against the site and the plant, as FCL objects.
+
+Why this shape: FCL answers "do these two solids touch", but its meshes are surfaces, so a link
+buried inside the pot or a stem would pass unnoticed.  Pot and stems are therefore FCL
+*primitives* (solid cylinder, solid capsules); only leaves — thin sheets, which have no inside —
+are surface meshes.  The clearance margin is applied on the robot side: every capsule is
+inflated by it, which is the same test as inflating every obstacle (a Minkowski sum is
+symmetric) and keeps leaf meshes exact.
+
+Broad phase is an axis-aligned box test in numpy; only overlapping pairs go to FCL.  Self
+collision between non-adjacent arm links is a vectorised capsule-distance test.
+
+Contact rules: ``allowed`` is a set of ``(link, obstacle)`` pairs that may touch in a given
+segment (the ring tool and the target leaf, during manipulation only); anything else touching
+makes a state invalid.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import fcl
+import numpy as np
+import pinocchio as pin
+
+from plans.errors import PlantModelError
+from plans.geometry import frame_z_along, segment_distances
+from plans.plant_obstacles import PlantObstacles, leaf_surface_mesh
+from plans.robot_model import RobotModel
+
+AllowedContacts = frozenset  # of (link name, obstacle name)
+
+
+def _transform(T: np.ndarray) -> fcl.Transform:
+    return fcl.Transform(np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]))
+
+
+@dataclass
+class Obstacle:
+    """A named solid (or, for leaves, surface) in the world frame."""
+
+    name: str
+    kind: str  # "site", "body", "pot", "stem", "leaf"
+    obj: fcl.CollisionObject
+    lo: np.ndarray  # world AABB
+    hi: np.ndarray
+    plant: bool = False
+    points: np.ndarray | None = None  # surface sample (world), for distances to the plant
+
+
+@dataclass(frozen=True)
+class Hit:
+    link: str
+    obstacle: str
+
+
+def box_obstacle(name: str, center, size, kind: str = "site") -> Obstacle:
+    c, s = np.asarray(center, float), np.asarray(size, float)
+    if np.any(s <= 0):
+        raise ValueError(f"box {name!r}: size must be positive, got {s.tolist()}")
+    T = np.eye(4)
+    T[:3, 3] = c
+    obj = fcl.CollisionObject(fcl.Box(*s), _transform(T))
+    return Obstacle(name, kind, obj, c - s / 2, c + s / 2)
+
+
+def cylinder_obstacle(name: str, center_xy, radius: float, z0: float, z1: float,
+                      kind: str = "site", plant: bool = False) -> Obstacle:
+    if not (radius > 0 and z1 > z0):
+        raise ValueError(f"cylinder {name!r}: needs radius > 0 and z1 > z0")
+    T = np.eye(4)
+    T[:3, 3] = [center_xy[0], center_xy[1], (z0 + z1) / 2]
+    lo = np.array([center_xy[0] - radius, center_xy[1] - radius, z0])
+    hi = np.array([center_xy[0] + radius, center_xy[1] + radius, z1])
+    return Obstacle(name, kind, fcl.CollisionObject(fcl.Cylinder(radius, z1 - z0), _transform(T)),
+                    lo, hi, plant)
+
+
+def capsule_obstacle(name: str, a, b, radius: float, kind: str = "stem",
+                     plant: bool = True) -> Obstacle:
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    T = frame_z_along(a, b)
+    length = float(np.linalg.norm(b - a))
+    geom = fcl.Capsule(radius, max(length, 1e-9))
+    return Obstacle(name, kind, fcl.CollisionObject(geom, _transform(T)),
+                    np.minimum(a, b) - radius, np.maximum(a, b) + radius, plant)
+
+
+def mesh_obstacle(name: str, vertices, faces, kind: str = "leaf", plant: bool = True) -> Obstacle:
+    v = np.ascontiguousarray(np.asarray(vertices, dtype=np.float64).reshape(-1, 3))
+    f = np.ascontiguousarray(np.asarray(faces, dtype=np.int64).reshape(-1, 3))
+    if len(f) == 0:
+        raise PlantModelError(f"{name}: mesh has no triangles")
+    m = fcl.BVHModel()
+    m.beginModel(len(v), len(f))
+    m.addSubModel(v, f)
+    m.endModel()
+    return Obstacle(name, kind, fcl.CollisionObject(m, fcl.Transform()), v.min(0), v.max(0), plant,
+                    points=v)
+
+
+class CollisionWorld:
+    """Robot + obstacles; answers whether a configuration is valid under a contact rule.
+
+    ``clearance``: robot capsules are inflated by this against obstacles (m).
+    ``static``: site obstacles (world frame).  Plant obstacles come from :meth:`set_plant`.
+    ``workspace``: a world box ``(lo, hi)`` every capsule end must stay in (the controller's
+    workspace limit), or None.
+    """
+
+    def __init__(self, robot: RobotModel, static: list[Obstacle] | None = None, *,
+                 clearance: float = 0.01, self_clearance: float = 0.0,
+                 workspace: tuple[np.ndarray, np.ndarray] | None = None):
+        if clearance < 0 or self_clearance < 0:
+            raise ValueError("clearances must be ≥ 0")
+        self.robot = robot
+        self.clearance = float(clearance)
+        self.self_clearance = float(self_clearance)
+        self.workspace = None if workspace is None else (np.asarray(workspace[0], float),
+                                                         np.asarray(workspace[1], float))
+        self.obstacles: list[Obstacle] = []
+        self._caps = [c for c in robot.capsules if not robot.is_static(c.link)]
+        self._caps_T_link = [frame_z_along(c.a, c.b) for c in self._caps]
+        self._robot_objs = [
+            fcl.CollisionObject(fcl.Capsule(c.radius + self.clearance,
+                                            float(np.linalg.norm(c.b - c.a))), fcl.Transform())
+            for c in self._caps]
+        self._cap_links = np.array([c.link for c in self._caps])
+        self._cap_r = np.array([c.radius for c in self._caps])
+        links = sorted({c.link for c in self._caps}, key=lambda n: robot.frame_ids[n])
+        self._link_fids = [robot.frame_ids[n] for n in links]
+        self._cap_link_idx = np.array([links.index(c.link) for c in self._caps])
+        self._cap_a = np.array([c.a for c in self._caps])
+        self._cap_b = np.array([c.b for c in self._caps])
+        self._body_skip: set[str] = set()
+        for c, a, b in robot.capsules_world(np.zeros(7)):  # the torso: a fixed obstacle
+            if robot.is_static(c.link):
+                self.obstacles.append(capsule_obstacle(c.link, a, b, c.radius, kind="body",
+                                                       plant=False))
+        self._pairs = self._self_pairs()
+        for o in static or []:
+            self.add(o)
+        self.plant: PlantObstacles | None = None
+        self.T_world_plant: np.ndarray | None = None
+        self._refresh()
+
+    # ---- building ----------------------------------------------------------------------
+    def add(self, o: Obstacle) -> None:
+        if any(x.name == o.name for x in self.obstacles):
+            raise ValueError(f"obstacle name {o.name!r} used twice")
+        self.obstacles.append(o)
+        self._refresh()
+
+    def _refresh(self) -> None:
+        self._lo = np.array([o.lo for o in self.obstacles]).reshape(-1, 3)
+        self._hi = np.array([o.hi for o in self.obstacles]).reshape(-1, 3)
+        self._names = [o.name for o in self.obstacles]
+
+    def set_plant(self, plant: PlantObstacles, T_world_plant: np.ndarray, *,
+                  leaf_max_edge: float = 0.03) -> None:
+        """Replace the plant obstacles: pot cylinder, stem capsules, a surface mesh per leaf."""
+        plant.validate()
+        T = np.asarray(T_world_plant, dtype=np.float64)
+        self.obstacles = [o for o in self.obstacles if not o.plant]
+        R, t = T[:3, :3], T[:3, 3]
+        if abs(R[2, 2] - 1) > 1e-6:
+            raise PlantModelError("the plant must stand upright (plant z = world z) for the "
+                                  "pot cylinder; got a tilted T_world_plant")
+        self.obstacles.append(cylinder_obstacle("pot", t[:2], plant.pot.radius, t[2],
+                                                t[2] + plant.pot.height, kind="pot", plant=True))
+        for s in plant.stems:
+            P = np.asarray(s.polyline, float) @ R.T + t
+            for k in range(len(P) - 1):
+                self.obstacles.append(capsule_obstacle(s.name if len(P) == 2 else
+                                                       f"{s.name}#{k}", P[k], P[k + 1],
+                                                       s.radius, kind="stem"))
+        for lf in plant.leaves:
+            if lf.vertices is not None and lf.faces is not None and len(lf.faces):
+                v, f = np.asarray(lf.vertices, float), np.asarray(lf.faces)
+            else:
+                v, f = leaf_surface_mesh(lf.points, max_edge=leaf_max_edge)
+            self.obstacles.append(mesh_obstacle(lf.name, v @ R.T + t, f))
+        self.plant, self.T_world_plant = plant, T
+        self._refresh()
+
+    def _self_pairs(self) -> np.ndarray:
+        """Capsule pairs checked for self collision: links two or more joints apart that do
+        not already touch at the zero configuration (those are built touching)."""
+        r = self.robot
+        depth = {}
+        for c in self._caps:
+            j, d = r.parent_joint[c.link], 0
+            while j != 0:
+                d += 1
+                j = r.model.parents[j]
+            depth[c.link] = d
+        Q0 = np.zeros(7)
+        world = r.capsules_world(Q0)
+        ends = {id(c): (a, b) for c, a, b in world}
+        pairs = []
+        for i, ci in enumerate(self._caps):
+            for k in range(i + 1, len(self._caps)):
+                ck = self._caps[k]
+                if abs(depth[ci.link] - depth[ck.link]) < 2:
+                    continue
+                (a0, a1), (b0, b1) = ends[id(ci)], ends[id(ck)]
+                d = segment_distances(a0[None], a1[None], b0[None], b1[None])[0]
+                if d < ci.radius + ck.radius + self.self_clearance:
+                    continue
+                pairs.append((i, k))
+        return np.array(pairs, dtype=np.int64).reshape(-1, 2)
+
+    # ---- queries -----------------------------------------------------------------------
+    def obstacle(self, name: str) -> Obstacle:
+        for o in self.obstacles:
+            if o.name == name:
+                return o
+        raise KeyError(f"no obstacle {name!r}")
+
+    def _capsule_ends(self, q) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """World rotation/translation of each capsule's link and the capsule ends at ``q``."""
+        r = self.robot
+        pin.framesForwardKinematics(r.model, r.data, r._q(q))
+        oMf = r.data.oMf
+        R = np.empty((len(self._link_fids), 3, 3))
+        t = np.empty((len(self._link_fids), 3))
+        for k, fid in enumerate(self._link_fids):
+            M = oMf[fid]
+            R[k], t[k] = M.rotation, M.translation
+        Rb, tb = r.T_world_base[:3, :3], r.T_world_base[:3, 3]
+        R = Rb @ R
+        t = t @ Rb.T + tb
+        Rc, tc = R[self._cap_link_idx], t[self._cap_link_idx]
+        A = (Rc @ self._cap_a[:, :, None])[:, :, 0] + tc
+        B = (Rc @ self._cap_b[:, :, None])[:, :, 0] + tc
+        return R, t, A, B
+
+    def collisions(self, q, allowed: frozenset = frozenset(), *, first: bool = False,
+                   with_self: bool = True) -> list[Hit]:
+        """What the arm at ``q`` touches that the contact rule does not allow."""
+        R, t, A, B = self._capsule_ends(q)
+        self._last_points = np.vstack([A, B])
+        hits: list[Hit] = []
+        if self.workspace is not None:
+            lo, hi = self.workspace
+            out = np.any((A < lo) | (A > hi) | (B < lo) | (B > hi), axis=1)
+            for ci in np.flatnonzero(out):
+                hits.append(Hit(str(self._cap_links[ci]), "workspace"))
+                if first:
+                    return hits
+        if with_self and len(self._pairs):
+            i, k = self._pairs[:, 0], self._pairs[:, 1]
+            d = segment_distances(A[i], B[i], A[k], B[k])
+            bad = d < self._cap_r[i] + self._cap_r[k] + self.self_clearance
+            for n in np.flatnonzero(bad):
+                hits.append(Hit(str(self._cap_links[i[n]]), str(self._cap_links[k[n]])))
+                if first:
+                    return hits
+        if not len(self.obstacles):
+            return hits
+        r = (self._cap_r + self.clearance)[:, None]
+        clo, chi = np.minimum(A, B) - r, np.maximum(A, B) + r
+        lo, hi = self._lo, self._hi
+        over = clo[:, None, 0] <= hi[None, :, 0]  # per-axis tests: faster than one 3-D all()
+        for ax in range(3):
+            if ax:
+                over &= clo[:, None, ax] <= hi[None, :, ax]
+            over &= chi[:, None, ax] >= lo[None, :, ax]
+        req = fcl.CollisionRequest()
+        placed = set()
+        seen = set()
+        for ci, oi in zip(*np.nonzero(over), strict=True):
+            link, name = str(self._cap_links[ci]), self._names[oi]
+            if (link, name) in allowed or (link, name) in seen:
+                continue
+            if self.obstacles[oi].kind == "body" and link in ("link_1_r", "link_2_r"):
+                continue  # the shoulder's first two links are mounted against the torso
+            if ci not in placed:
+                li = self._cap_link_idx[ci]
+                Tl = self._caps_T_link[ci]
+                self._robot_objs[ci].setTransform(fcl.Transform(
+                    np.ascontiguousarray(R[li] @ Tl[:3, :3]), R[li] @ Tl[:3, 3] + t[li]))
+                placed.add(ci)
+            if fcl.collide(self._robot_objs[ci], self.obstacles[oi].obj, req,
+                           fcl.CollisionResult()):
+                seen.add((link, name))
+                hits.append(Hit(link, name))
+                if first:
+                    return hits
+        return hits
+
+    def tool_collisions(self, T_world_tcp, allowed: frozenset = frozenset()) -> list[Hit]:
+        """What the tool alone would touch with its TCP at ``T_world_tcp`` — no IK needed, so
+        goal poses whose tool is already blocked are dropped before any arm is solved for."""
+        r = self.robot
+        T_world_flange = np.asarray(T_world_tcp, float) @ np.linalg.inv(r.tool["T_flange_tcp"])
+        hits: list[Hit] = []
+        req = fcl.CollisionRequest()
+        for ci, c in enumerate(self._caps):
+            if c.link not in r.tool_links:
+                continue
+            T = T_world_flange @ r.T_flange_link(c.link) @ self._caps_T_link[ci]
+            a = T[:3, 3] - T[:3, 2] * np.linalg.norm(c.b - c.a) / 2
+            b = T[:3, 3] + T[:3, 2] * np.linalg.norm(c.b - c.a) / 2
+            if self.workspace is not None and Hit(c.link, "workspace") not in hits:
+                wlo, whi = self.workspace
+                if np.any((np.r_[a, b] < np.r_[wlo, wlo]) | (np.r_[a, b] > np.r_[whi, whi])):
+                    hits.append(Hit(c.link, "workspace"))
+            rad = c.radius + self.clearance
+            lo, hi = np.minimum(a, b) - rad, np.maximum(a, b) + rad
+            over = np.all((lo <= self._hi) & (hi >= self._lo), axis=1)
+            placed = False
+            for oi in np.flatnonzero(over):
+                name = self._names[oi]
+                if (c.link, name) in allowed or Hit(c.link, name) in hits:
+                    continue
+                if not placed:
+                    self._robot_objs[ci].setTransform(_transform(T))
+                    placed = True
+                if fcl.collide(self._robot_objs[ci], self.obstacles[oi].obj, req,
+                               fcl.CollisionResult()):
+                    hits.append(Hit(c.link, name))
+        return hits
+
+    def check_state(self, q, allowed: frozenset = frozenset()) -> tuple[bool, np.ndarray]:
+        """(valid, the robot's surface points at ``q``) — one FK for both (motion checks)."""
+        q = self.robot._q(q)
+        if not self.robot.within_limits(q):
+            return False, None
+        ok = not self.collisions(q, allowed, first=True)
+        return ok, self._last_points
+
+    def is_valid(self, q, allowed: frozenset = frozenset()) -> bool:
+        """Within the joint limits and touching nothing the rule forbids."""
+        if not self.robot.within_limits(q):
+            return False
+        return not self.collisions(q, allowed, first=True)
+
+    def plant_points(self) -> np.ndarray:
+        """World points on the plant model (leaf vertices, stem and pot boxes' corners)."""
+        pts = [np.zeros((0, 3))]
+        for o in self.obstacles:
+            if not o.plant:
+                continue
+            if o.points is not None:
+                pts.append(o.points)
+            else:
+                lo, hi = o.lo, o.hi
+                pts.append(np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                                     for z in (lo[2], hi[2])]))
+        return np.concatenate(pts)
