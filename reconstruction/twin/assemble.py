@@ -10,7 +10,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
-from reconstruction.twin import attach, detect, segment, skeleton
+from reconstruction.twin import attach, detect, normsplit, segment, skeleton, tipblade
 from reconstruction.twin.frame import fit_frame
 from reconstruction.twin.loading import Cloud
 from reconstruction.twin.measure import measure_leaf
@@ -117,6 +117,10 @@ def _plant_parts(p_W, colors, plant_idx, add, extend, comps, frame) -> tuple[boo
     nv = len(vc.centres)
     tube = reg < 0
     sk = skeleton.build(vc.centres, vc.pairs, tube)
+    reg2 = tipblade.tip_blades(vc, sk, reg, q)  # small blades ending a tube chain
+    if (reg2 != reg).any():
+        reg, tube = reg2, reg2 < 0
+        sk = skeleton.build(vc.centres, vc.pairs, tube)
     # geodesic order over the whole plant graph from the lowest tube voxel near the axis
     pr = vc.pairs
     w = np.linalg.norm(vc.centres[pr[:, 0]] - vc.centres[pr[:, 1]], axis=1) + 1e-9
@@ -201,6 +205,7 @@ def _plant_parts(p_W, colors, plant_idx, add, extend, comps, frame) -> tuple[boo
         size = np.bincount(all_roots, minlength=len(sk.node_xyz))
         reg = attach.split_touching(vc, reg, sk, [t for t, r in zip(tips, roots, strict=True)
                                             if size[r] >= attach.MIN_TUBE_NODES])
+        reg = normsplit.split_by_normals(vc, reg)  # touching leaves no petiole end split
     for r in np.unique(reg[reg >= 0]):
         vox = reg == r
         vi = np.nonzero(vox)[0]

@@ -1,0 +1,148 @@
+"""Touching leaves that grew into one blade region: split a region in two when it is two
+blades by one of three tests, tried in turn on the region's own voxels (so a stem or a leaf
+beside it does not tilt the normals):
+
+1. crease — two-means on its normals gives two large connected groups ≥ 25° apart.  A single
+   blade bends smoothly: its halves differ by ≤ 18° on the eight presets' leaves (three
+   sampling seeds).  Limitation: a blade bent through more than ~50° is split too (none on
+   the presets).
+2. V — its outline is not one blade's (solidity below the one-leaf bound of :mod:`attach`),
+   its normal groups are ≥ 12° apart and each group is one blade by its outline.
+3. two lobes — its outline is not one blade's and a normalised cut (Fiedler vector) of its
+   voxel graph gives two lobes that are, on average, single blades by their outline (two
+   leaves overlapping: the overlap looks thick, is not blade, and leaves a narrow bridge).
+
+Group labels are smoothed by a neighbour vote before the outlines are judged.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.cluster.vq import kmeans2
+from scipy.spatial import cKDTree
+
+from reconstruction.twin import segment
+from reconstruction.twin.attach import ONE_LEAF_SOLIDITY
+from reconstruction.twin.features import ball_pca
+
+MIN_ANGLE = np.deg2rad(25.0)  # mean normals of the two groups differ at least this much
+MIN_PART_VOXELS = 40  # each group is a leaf-sized sheet (≈ 2.5 cm² at 2.5 mm voxels)
+MIN_V_ANGLE = np.deg2rad(12.0)  # the same for a region whose outline is two blades' (a V)
+MIN_CONNECTED = 0.9  # the group's largest connected piece holds this share of it
+SMOOTH_RADIUS = 0.006  # m, neighbours in the label vote
+SMOOTH_ITERATIONS = 4
+
+
+def split_by_normals(vc: segment.VoxelCloud, reg: np.ndarray) -> np.ndarray:
+    """``reg`` with each region that is two blades by the tests below split in two (once:
+    testing the parts again split single blades on the presets)."""
+    out = reg.copy()
+    nxt = int(reg.max()) + 1 if len(reg) and reg.max() >= 0 else 0
+    todo = [np.nonzero(reg == r)[0] for r in np.unique(reg[reg >= 0])]
+    while todo:
+        vi = todo.pop()
+        if len(vi) < 2 * MIN_PART_VOXELS:
+            continue
+        lab = _two(vc.centres[vi])
+        if lab is None or not all(_connected(vc, vi[lab == k]) for k in (0, 1)):
+            continue
+        out[vi[lab == 1]] = nxt
+        nxt += 1
+    return out
+
+
+def _two(c: np.ndarray) -> np.ndarray | None:
+    for test in (two_groups, v_groups, two_lobes):
+        lab = test(c)
+        if lab is not None:
+            return lab
+    return None
+
+
+def _normal_groups(centres: np.ndarray) -> tuple[np.ndarray, float, float]:
+    _, evec, _, _ = ball_pca(centres, segment.BALL)
+    n = evec[:, :, 2]
+    n0 = np.linalg.svd(centres - centres.mean(0), full_matrices=False)[2][2]
+    n = n * np.where(n @ n0 < 0, -1.0, 1.0)[:, None]
+    cent, lab = kmeans2(n, 2, seed=np.random.default_rng(0), minit="++")
+    cent = cent / np.maximum(np.linalg.norm(cent, axis=1, keepdims=True), 1e-12)
+    ang = float(np.arccos(np.clip(cent[0] @ cent[1], -1.0, 1.0)))
+    # the share of normals in the middle third between the two means: a crease leaves few
+    # there (≈ 0.03), a smooth bend ≈ 0.16 — reported, not used: the presets' merged pair
+    # (one of them a curved 14 cm blade) does not pass a crease test that keeps bends whole
+    a0 = np.arccos(np.clip(n @ cent[0], -1.0, 1.0))
+    a1 = np.arccos(np.clip(n @ cent[1], -1.0, 1.0))
+    t = a0 / np.maximum(a0 + a1, 1e-12)
+    return _smooth_labels(centres, lab), ang, float(np.mean((t > 1 / 3) & (t < 2 / 3)))
+
+
+def _smooth_labels(centres: np.ndarray, lab: np.ndarray) -> np.ndarray:
+    """Majority vote over SMOOTH_RADIUS neighbours, a few times: per-voxel normals are noisy,
+    and a speckled group has holes that spoil its outline."""
+    pr = cKDTree(centres).query_pairs(SMOOTH_RADIUS, output_type="ndarray")
+    v = 2.0 * lab - 1.0
+    for _ in range(SMOOTH_ITERATIONS):
+        s = v.copy()
+        np.add.at(s, pr[:, 0], v[pr[:, 1]])
+        np.add.at(s, pr[:, 1], v[pr[:, 0]])
+        v = np.where(s >= 0, 1.0, -1.0)
+    return (v > 0).astype(np.int64)
+
+
+def two_groups(centres: np.ndarray) -> np.ndarray | None:
+    """0/1 per voxel if its normals form two groups MIN_ANGLE apart, each large; else None."""
+    lab, ang, _ = _normal_groups(centres)
+    if min(np.bincount(lab, minlength=2)) < MIN_PART_VOXELS or ang < MIN_ANGLE:
+        return None
+    return lab
+
+
+def v_groups(centres: np.ndarray) -> np.ndarray | None:
+    """0/1 per voxel for a region that is not one blade by its outline (solidity below the
+    one-leaf bound: two blades meeting in a V) whose normals form two groups at least
+    MIN_V_ANGLE apart, each of which is one blade by its outline; else None."""
+    if segment.solidity(centres) >= ONE_LEAF_SOLIDITY:
+        return None
+    lab, ang, _ = _normal_groups(centres)
+    if min(np.bincount(lab, minlength=2)) < MIN_PART_VOXELS or ang < MIN_V_ANGLE:
+        return None
+    if min(segment.solidity(centres[lab == k]) for k in (0, 1)) < ONE_LEAF_SOLIDITY:
+        return None
+    return lab
+
+
+def two_lobes(centres: np.ndarray) -> np.ndarray | None:
+    """0/1 per voxel for a region that is not one blade by its outline and whose graph is two
+    lobes joined by a narrow bridge (two blades touching along an edge, or overlapping where
+    the overlap itself looks thick and is not blade): the sign of the Fiedler vector of the
+    region's normalised graph Laplacian (a normalised cut), kept only if the lobes are, on
+    average, single blades by their outline; else None."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import laplacian
+    from scipy.sparse.linalg import ArpackNoConvergence, eigsh
+
+    if len(centres) < 2 * MIN_PART_VOXELS or segment.solidity(centres) >= ONE_LEAF_SOLIDITY:
+        return None
+    n = len(centres)
+    pr = cKDTree(centres).query_pairs(segment.LINK, output_type="ndarray")
+    g = coo_matrix((np.ones(len(pr)), (pr[:, 0], pr[:, 1])), shape=(n, n))
+    lap = laplacian((g + g.T).tocsr().astype(float), normed=True)
+    try:
+        _, vec = eigsh(lap, k=2, sigma=-1e-3, which="LM")
+    except (ArpackNoConvergence, RuntimeError):
+        return None
+    lab = _smooth_labels(centres, (vec[:, 1] > 0).astype(np.int64))
+    size = np.bincount(lab, minlength=2)
+    if size.min() < MIN_PART_VOXELS:
+        return None
+    sol = np.array([segment.solidity(centres[lab == k]) for k in (0, 1)])
+    if (sol * size).sum() / size.sum() < ONE_LEAF_SOLIDITY:  # the lobes, on average, are
+        return None  # single blades by their outline (a petiole stub may stay on one)
+    return lab
+
+
+def _connected(vc: segment.VoxelCloud, vox: np.ndarray) -> bool:
+    mask = np.zeros(len(vc.centres), bool)
+    mask[vox] = True
+    lab = segment.components(len(mask), vc.pairs, nodes=mask)[vox]
+    return np.bincount(lab).max() >= MIN_CONNECTED * len(vox)
