@@ -62,6 +62,7 @@ inspection:
     base_yaw_deg: 180.0
     speed_scale: 0.5
     max_accel: [4.0, 4.0, 4.0, 4.0, 8.0, 8.0, 8.0]   # rad/s², URDF kinematic order
+    park_deg: [5.0, -60.0, -20.0, -25.0, -35.0, -5.0, -35.0]   # safe pose (controller order, deg): the inspection turntable turns only here
   tool:
     name: ring-tool
     driver: sim

@@ -84,7 +84,8 @@ class SimTurntable(_SimLifecycle, Turntable):
         self.moves = 0
 
     def _encoder_angle(self) -> float:
-        return float(np.mod(self._ticks / self.ticks_per_rev * TWO_PI, TWO_PI))
+        # modulo in ticks first: the same stop reached after other turns gives the same bits
+        return float((self._ticks % self.ticks_per_rev) / self.ticks_per_rev * TWO_PI)
 
     def rotate_to(self, angle: float, timeout: float = 30.0) -> float:
         self._require_connected()

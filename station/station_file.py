@@ -117,6 +117,14 @@ SCHEMA = {
                         "base_position": _vec3,
                         "base_yaw_deg": {"type": "number"},
                         "speed_scale": {"type": "number", "exclusiveMinimum": 0, "maximum": 1},
+                        # the safe (parked) pose, controller order, degrees: the inspection
+                        # turntable turns only with the arm here
+                        "park_deg": {
+                            "type": "array",
+                            "items": {"type": "number"},
+                            "minItems": 7,
+                            "maxItems": 7,
+                        },
                         "max_accel": {
                             "type": "array",
                             "items": _pos_num,
@@ -129,7 +137,25 @@ SCHEMA = {
             },
             "additionalProperties": False,
         },
-        "sim": {"type": "object"},
+        "sim": {
+            "type": "object",
+            "properties": {
+                "faults": {
+                    "type": "array",
+                    "items": {
+                        "type": "object",
+                        "required": ["device", "kind"],
+                        "properties": {
+                            "device": {"type": "string", "minLength": 1},
+                            "kind": {"enum": ["timeout", "fault", "garbage"]},
+                            "command": {"type": "string", "minLength": 1},
+                            "count": {"type": "integer", "minimum": 1},
+                        },
+                        "additionalProperties": False,
+                    },
+                },
+            },
+        },
     },
     "additionalProperties": False,
 }
@@ -188,6 +214,33 @@ def _drivers(doc: Document) -> list[tuple[tuple, str, str]]:
     return out
 
 
+def eye_names(data: dict) -> list[str]:
+    """The scan eyes a station file describes, as frames name them (``<camera>/left``)."""
+    return [f"{c['name']}/{side}" for c in data["scan"]["stereo_cameras"]
+            for side in ("left", "right")]
+
+
+def _device_names(data: dict) -> list[str]:
+    names = [data["scan"]["turntable"]["name"]]
+    names += [c["name"] for c in data["scan"]["stereo_cameras"]]
+    names += eye_names(data)
+    names += [data["inspection"][k]["name"] for k in ("turntable", "camera", "arm", "tool")]
+    return names
+
+
+def _check_faults(doc: Document) -> list[dict]:
+    """The ``sim.faults`` list (dry runs arm device faults from the station file)."""
+    faults = (doc.data.get("sim") or {}).get("faults") or []
+    names = _device_names(doc.data)
+    for i, f in enumerate(faults):
+        if f["device"] not in names:
+            raise ConfigError(doc.path, doc.line_of(("sim", "faults", i, "device")),
+                              f"sim.faults[{i}].device",
+                              f"no device {f['device']!r} on this station "
+                              f"(devices: {', '.join(names)})")
+    return faults
+
+
 def open_station(
     path: str | Path | None = None,
     *,
@@ -209,7 +262,10 @@ def open_station(
         )
     from sim.station import build_sim_station  # the one door from the controller into sim
 
+    faults = _check_faults(doc)
     sim = build_sim_station(doc.data, plant_name=plant, seed=seed, with_arm=with_arm)
+    for f in faults:
+        sim.faults.inject(f["device"], f["kind"], f.get("command", "*"), int(f.get("count", 1)))
     return StationDevices(
         sim.scan_turntable,
         list(sim.stereo_cameras),

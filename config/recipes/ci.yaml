@@ -1,0 +1,37 @@
+# The CI dry run: the whole station on the simulator in a couple of minutes on 2 cores —
+# few stops, a short reconstruction, no inspection (issue 7 not built yet).
+name: ci
+description: small fast dry run of the whole station for CI
+plant: pepper-1
+seed: 0
+scan:
+  stops: 6
+  eyes: all
+  command_timeout_s: 30
+masking:
+  method: lightbox
+reconstruction:
+  iterations: 500
+  downscale: 2
+  sh_degree: 0
+  init_gaussians: 8000
+  backend: auto
+segmentation:
+  detector: ours
+  measure: surface
+leaves:
+  select: all
+inspect: false
+coverage_threshold: 0.5
+retries:
+  max_attempts: 2
+  backoff_s: 0.05
+  backoff_factor: 2.0
+  on_fault: retry
+timeouts_s:
+  calibrating: 300
+  scanning: 300
+  reconstructing: 900
+  modeling: 300
+  annotating: 60
+speed_scale: 1.0

@@ -1,0 +1,183 @@
+"""Station bench: wall time of whole runs (ci, default) and kill -9 / resume trials.
+
+Each run is a real `botanybot run` subprocess on the simulated station.  The kill trials
+SIGKILL a ci run at random moments (a random number of journal records after the session
+started), resume it until it completes, and compare it with an uninterrupted run of the same
+recipe and seed: views captured again, views rewritten, stages, and the twin.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from sim.bench import format_table, write_json
+from station.journal import read_records, replay
+from station.scan import read_index
+
+PASSES = {"calibrating": "calibration-pass", "scanning": "scan"}
+
+
+def _cli(*args) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "station.cli", *map(str, args)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+
+
+def _records(run_dir: Path) -> int:
+    try:
+        return (run_dir / "journal.jsonl").read_bytes().count(b"\n")
+    except FileNotFoundError:
+        return 0
+
+
+def _views(run_dir: Path) -> dict:
+    out = {}
+    for name in PASSES.values():
+        for v in read_index(run_dir / name):
+            p = run_dir / name / v.file
+            if p.exists():
+                st = p.stat()
+                out[(name, v.stop, v.eye)] = (v.sha256, st.st_ino, st.st_mtime_ns)
+    return out
+
+
+def timed_run(recipe: str, out: Path, station: Path | None) -> dict:
+    args = ["run", recipe, "--out", out, "--quiet"] + (["--station", station] if station else [])
+    t0 = time.perf_counter()
+    p = _cli(*args)
+    log, _ = p.communicate()
+    wall = time.perf_counter() - t0
+    h = replay(out) if (out / "journal.jsonl").exists() else None
+    stages = {r["stage"]: r["s"] for r in read_records(out / "journal.jsonl")
+              if r["kind"] == "stage_done"} if h else {}
+    summary = {}
+    if (out / "report" / "summary.json").exists():
+        summary = json.loads((out / "report" / "summary.json").read_text())
+    fault = next((r for r in reversed(read_records(out / "journal.jsonl"))
+                  if r["kind"] == "fault"), None) if h else None
+    return {"recipe": recipe, "rc": p.returncode, "wall_s": round(wall, 1),
+            "outcome": h.outcome if h else None, "stages_s": stages,
+            "leaves_found": summary.get("leaves_found"),
+            "leaves_measured": summary.get("leaves_measured"),
+            "fault": fault["message"] if fault and (h and h.outcome != "done") else None,
+            "log_tail": log.decode(errors="replace")[-400:] if p.returncode else ""}
+
+
+def _twin_leaves(run_dir: Path) -> list:
+    doc = json.loads((run_dir / "twin" / "twin.json").read_text())
+    return [(c["id"], c["class"], (c.get("shape") or {}).get("length"))
+            for c in doc["components"]]
+
+
+def kill_trials(recipe: str, ref: Path, work: Path, kills: int, seed: int,
+                station: Path | None) -> dict:
+    rng = random.Random(seed)
+    total = _records(ref)
+    run_dir = work / "killed"
+    args = ["run", recipe, "--out", run_dir, "--quiet"] + (["--station", station] if station
+                                                            else [])
+    killed, trials, t0 = 0, [], time.perf_counter()
+    moments = []
+    for _ in range(3 * kills):
+        if killed >= kills:
+            break
+        p = _cli(*args)
+        target = _records(run_dir) + rng.randrange(2, max(3, 2 * total // (kills + 2)))
+        while p.poll() is None and _records(run_dir) < target:
+            time.sleep(rng.uniform(0.001, 0.02))
+        ended_itself = p.poll() is not None
+        if not ended_itself:
+            os.kill(p.pid, signal.SIGKILL)
+            killed += 1
+            moments.append(_records(run_dir))
+        p.communicate()
+        if not (run_dir / "recipe.yaml").exists():
+            continue
+        args = ["resume", run_dir, "--quiet"]
+        if (run_dir / "journal.jsonl").exists():
+            outcome = replay(run_dir).outcome
+            if outcome == "done":
+                break
+            if ended_itself and outcome == "fault":
+                break  # a session that ends in fault by itself: report it, do not loop
+            trials.append((_views(run_dir), _records(run_dir)))
+    if not (run_dir / "journal.jsonl").exists() or replay(run_dir).outcome not in ("done",
+                                                                                   "fault"):
+        _cli("resume", run_dir, "--quiet").communicate()
+    wall = time.perf_counter() - t0
+    h = replay(run_dir)
+    final = _views(run_dir)
+    eyes = {e for (_, _, e) in final}
+    records = read_records(run_dir / "journal.jsonl")
+    recaptured = rewritten = 0
+    for before, seq in trials:
+        rewritten += sum(final.get(k) != v for k, v in before.items())
+        full = {(p, s) for (p, s, _) in before if all((p, s, e) in before for e in eyes)}
+        recaptured += sum(1 for r in records[seq:] if r["kind"] == "command"
+                          and r["command"] == "capture"
+                          and (PASSES[r["state"].split(".")[0]], r["stop"]) in full)
+    same_views = set(final) == set(_views(ref))
+    twin_same = None
+    if h.outcome == "done" and (ref / "twin" / "twin.json").exists():
+        twin_same = _twin_leaves(run_dir) == _twin_leaves(ref)
+    fault = next((r["message"] for r in reversed(records) if r["kind"] == "fault"), None)
+    return {"kills": killed, "kill_at_records": moments, "sessions": h.sessions,
+            "fault": fault if h.outcome != "done" else None,
+            "completed": h.outcome == "done", "wall_s": round(wall, 1),
+            "finished_views_recaptured": recaptured, "finished_views_rewritten": rewritten,
+            "same_views_as_uninterrupted": same_views, "twin_equal_to_uninterrupted": twin_same,
+            "stages_same": h.stages_done == replay(ref).stages_done}
+
+
+def run(recipes: list[str], kills: int, seed: int, json_path, station: Path | None,
+        work: Path | None) -> int:
+    work = Path(work or tempfile.mkdtemp(prefix="bench-station-"))
+    work.mkdir(parents=True, exist_ok=True)
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    figures: dict = {"runs": {}}
+    rows = []
+    for r in recipes:
+        res = timed_run(r, work / f"{r}-{stamp}", station)
+        figures["runs"][r] = res
+        rows.append((f"run {r}", f"{res['outcome']} in {res['wall_s']} s; leaves found "
+                                 f"{res['leaves_found']}, measured {res['leaves_measured']}"
+                     + (f"; fault: {res['fault']}" if res["fault"] else "")))
+        for stage, s in res["stages_s"].items():
+            rows.append((f"  {stage}", f"{s:.1f} s"))
+    if kills and "ci" in figures["runs"] and figures["runs"]["ci"]["outcome"] == "done":
+        k = kill_trials("ci", work / f"ci-{stamp}", work / f"kill-{stamp}", kills, seed, station)
+        figures["kill_resume"] = k
+        rows += [("kill -9 trials (ci)", f"{k['kills']} kills, {k['sessions']} sessions, "
+                                         f"completed {k['completed']}, {k['wall_s']} s"
+                  + (f"; fault: {k['fault']}" if k["fault"] else "")),
+                 ("  finished views captured again", str(k["finished_views_recaptured"])),
+                 ("  finished views rewritten", str(k["finished_views_rewritten"])),
+                 ("  same views as uninterrupted", str(k["same_views_as_uninterrupted"])),
+                 ("  twin equal to uninterrupted", str(k["twin_equal_to_uninterrupted"]))]
+    print(format_table(rows, "station: whole runs on the simulated station"))
+    write_json(json_path, "station", {"recipes": recipes, "kills": kills, "seed": seed,
+                                      "station": str(station or "config/station.sim.yaml"),
+                                      "work": str(work)}, figures)
+    print(f"runs kept in {work}")
+    return 0
+
+
+def register(benchsub, load_station_cfg) -> None:
+    b = benchsub.add_parser("station", help="time whole runs (ci, default) and kill -9/resume "
+                                            "trials")
+    b.add_argument("--json", type=Path, default=None, help="write the figures here as JSON")
+    b.add_argument("--station", type=Path, default=None)
+    b.add_argument("--recipes", default="ci,default", help="comma-separated recipes to time")
+    b.add_argument("--kills", type=int, default=10, help="kill -9 trials on the ci run (0: none)")
+    b.add_argument("--seed", type=int, default=0, help="seed of the kill moments")
+    b.add_argument("--work", type=Path, default=None, help="where the runs go (default: a temp "
+                                                           "folder)")
+    b.set_defaults(func=lambda a: run(a.recipes.split(","), a.kills, a.seed, a.json, a.station,
+                                      a.work))

@@ -1,0 +1,139 @@
+"""kill -9 at random moments, then `botanybot resume`: the run completes, nothing is lost, and
+no finished view is captured again.
+
+The run is a real subprocess of the CLI (SIGKILL: no chance to clean up).  Its pipeline
+stages are the test doubles of test_run.py, so what is tested is the controller.
+"""
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from station.journal import read_records, replay
+from station.scan import read_index
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parents[1]
+LAUNCH = ("import sys; sys.path.insert(0, {here!r}); import test_run; test_run.install_doubles(); "
+          "from station.cli import main; sys.exit(main(sys.argv[1:]))")
+PASSES = {"calibrating": "calibration-pass", "scanning": "scan"}
+
+
+def cli(*args) -> subprocess.Popen:
+    code = LAUNCH.format(here=str(HERE))
+    return subprocess.Popen([sys.executable, "-c", code, *map(str, args)], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+
+
+def run_to_end(*args, timeout=180) -> str:
+    p = cli(*args)
+    out, _ = p.communicate(timeout=timeout)
+    assert p.returncode == 0, out.decode(errors="replace")
+    return out.decode(errors="replace")
+
+
+def finished_views(run_dir: Path) -> dict:
+    """(pass, stop, eye) → (sha256, inode, mtime_ns) of every indexed view on disk."""
+    out = {}
+    for name in PASSES.values():
+        d = run_dir / name
+        for v in read_index(d):
+            if (d / v.file).exists():
+                st = (d / v.file).stat()
+                out[(name, v.stop, v.eye)] = (v.sha256, st.st_ino, st.st_mtime_ns)
+    return out
+
+
+def _records(run_dir: Path) -> int:
+    try:
+        with open(run_dir / "journal.jsonl", "rb") as f:
+            return f.read().count(b"\n")
+    except FileNotFoundError:
+        return 0
+
+
+def kill_resume_trials(tmp_path, *, stops: int, kills: int, seed: int):
+    """Kill a run ``kills`` times at random moments (resuming in between), then finish it."""
+    from test_run import TINY, small_station
+
+    rp = tmp_path / "r.yaml"
+    rp.write_text(TINY.format(on_fault="retry", recon_timeout=60).replace(
+        "stops: 2", f"stops: {stops}"))
+    station = small_station(tmp_path)
+    ref = tmp_path / "reference"
+    run_to_end("run", rp, "--station", station, "--out", ref, "--quiet")
+    total = len(read_records(ref / "journal.jsonl"))
+
+    rng = random.Random(seed)
+    run_dir = tmp_path / "killed"
+    args = ["run", rp, "--station", station, "--out", run_dir, "--quiet"]
+    trials, killed = [], 0
+    for _ in range(3 * kills):
+        if killed >= kills:
+            break
+        p = cli(*args)
+        # a random moment: once the journal has grown past a random record count
+        target = _records(run_dir) + rng.randrange(2, max(3, 2 * total // (kills + 2)))
+        while p.poll() is None and _records(run_dir) < target:
+            time.sleep(rng.uniform(0.001, 0.02))
+        if p.poll() is None:
+            os.kill(p.pid, signal.SIGKILL)
+            killed += 1
+        p.communicate()
+        if not (run_dir / "recipe.yaml").exists():
+            continue  # killed before the run directory was made: start it again
+        args = ["resume", run_dir, "--quiet"]
+        if not (run_dir / "journal.jsonl").exists():
+            continue
+        if replay(run_dir).outcome == "done":
+            break
+        trials.append((finished_views(run_dir), len(read_records(run_dir / "journal.jsonl"))))
+    if replay(run_dir).outcome != "done":
+        run_to_end("resume", run_dir, "--quiet")
+    return run_dir, ref, trials, killed
+
+
+def check(run_dir: Path, ref: Path, trials: list) -> None:
+    h = replay(run_dir)
+    assert h.outcome == "done"
+    final = finished_views(run_dir)
+    eyes = {e for (_, _, e) in final}
+    records = read_records(run_dir / "journal.jsonl")
+    for before, seq in trials:
+        for key, stamp in before.items():  # every view finished before a kill: never rewritten
+            assert final[key] == stamp, key
+        full = {(p, s) for (p, s, _) in before if all((p, s, e) in before for e in eyes)}
+        for r in records[seq:]:  # later sessions never capture a finished stop again
+            if r["kind"] == "command" and r["command"] == "capture":
+                assert (PASSES[r["state"].split(".")[0]], r["stop"]) not in full, r
+    # the same views as the uninterrupted run (same seed: the same images), each indexed once
+    ref_views = finished_views(ref)
+    assert set(final) == set(ref_views)
+    assert {k: v[0] for k, v in final.items()} == {k: v[0] for k, v in ref_views.items()}
+    # …and the same result: the doubles' "twin" is a digest of the scan's images
+    for f in ("splats/splats.ply", "twin/twin.json", "report/summary.json"):
+        assert (run_dir / f).read_bytes() == (ref / f).read_bytes(), f
+    for name in PASSES.values():
+        idx = read_index(run_dir / name, all_entries=True)
+        assert len(idx) == len({(v.stop, v.eye) for v in idx})
+    assert h.stages_done == replay(ref).stages_done
+    assert h.sessions >= 2
+
+
+def test_kill_9_then_resume_completes_and_captures_nothing_twice(tmp_path):
+    run_dir, ref, trials, killed = kill_resume_trials(tmp_path, stops=2, kills=3, seed=1)
+    assert killed >= 1
+    check(run_dir, ref, trials)
+
+
+@pytest.mark.slow
+def test_kill_9_at_ten_random_moments(tmp_path):
+    run_dir, ref, trials, killed = kill_resume_trials(tmp_path, stops=6, kills=10, seed=7)
+    assert killed >= 10
+    check(run_dir, ref, trials)
