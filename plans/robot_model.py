@@ -9,8 +9,6 @@ the model's own root is ``yumi_base_link`` placed at ``T_world_base``.
 
 from __future__ import annotations
 
-import xml.etree.ElementTree as ET
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -18,39 +16,11 @@ import pinocchio as pin
 
 from drivers.config_files import config_path
 from drivers.ring_tool import load_ring_tool_config
+from drivers.urdf_geometry import read_link_capsules
 from plans.errors import ModelError
 
 ARM_ANGLE_JOINT = "joint_7_r"
 """The redundant joint (the controller's ``eax_a``): its value is the arm angle we prefer."""
-
-
-@dataclass(frozen=True)
-class LinkCapsule:
-    """A URDF collision cylinder read as a capsule: axis ends ``a``, ``b`` in the link frame."""
-
-    link: str
-    name: str
-    a: np.ndarray
-    b: np.ndarray
-    radius: float
-
-
-def read_link_capsules(urdf: Path) -> list[LinkCapsule]:
-    """Every ``<collision><cylinder>`` of the URDF as a capsule (the URDF says they are read so)."""
-    out = []
-    for link in ET.parse(urdf).getroot().iter("link"):
-        for k, col in enumerate(link.iter("collision")):
-            cyl = col.find("geometry/cylinder")
-            if cyl is None:
-                continue
-            org = col.find("origin")
-            org = {} if org is None else org.attrib
-            xyz = np.array([float(v) for v in org.get("xyz", "0 0 0").split()])
-            rpy = np.array([float(v) for v in org.get("rpy", "0 0 0").split()])
-            half = pin.rpy.rpyToMatrix(*rpy) @ np.array([0.0, 0.0, float(cyl.get("length")) / 2])
-            out.append(LinkCapsule(link.get("name"), col.get("name", f"collision_{k}"),
-                                   xyz - half, xyz + half, float(cyl.get("radius"))))
-    return out
 
 
 class RobotModel:

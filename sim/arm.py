@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import threading
 import time
-import xml.etree.ElementTree as ET
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
@@ -35,6 +33,7 @@ from drivers.interfaces import (
     SafetyViolation,
 )
 from drivers.ring_tool import load_ring_tool_config
+from drivers.urdf_geometry import read_link_capsules
 from sim.clock import SimClock
 from sim.contacts import Capsule, Obstacle, capsule_contacts
 from sim.faults import FaultPlan
@@ -56,35 +55,6 @@ class ArmEnvironment(Protocol):
 
     def on_arm_motion(self, t: float, q: np.ndarray, T_world_links: dict[str, np.ndarray],
                       T_world_tcp: np.ndarray) -> list[Contact]: ...
-
-
-@dataclass(frozen=True)
-class LinkCapsule:
-    """A URDF collision cylinder read as a capsule: endpoints ``a``, ``b`` in the link frame."""
-
-    link: str
-    name: str
-    a: np.ndarray
-    b: np.ndarray
-    radius: float
-
-
-def read_link_capsules(urdf: Path) -> list[LinkCapsule]:
-    """Every ``<collision><cylinder>`` of the URDF, as a capsule along the cylinder's axis."""
-    out = []
-    for link in ET.parse(urdf).getroot().iter("link"):
-        for k, col in enumerate(link.iter("collision")):
-            cyl = col.find("geometry/cylinder")
-            if cyl is None:
-                continue
-            org = col.find("origin")
-            org = {} if org is None else org.attrib
-            xyz = np.array([float(v) for v in org.get("xyz", "0 0 0").split()])
-            rpy = np.array([float(v) for v in org.get("rpy", "0 0 0").split()])
-            half = pin.rpy.rpyToMatrix(*rpy) @ np.array([0.0, 0.0, float(cyl.get("length")) / 2])
-            out.append(LinkCapsule(link.get("name"), col.get("name", f"collision_{k}"),
-                                   xyz - half, xyz + half, float(cyl.get("radius"))))
-    return out
 
 
 class SimArm(Arm):

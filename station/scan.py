@@ -22,6 +22,7 @@ import numpy as np
 from tqdm import tqdm
 
 from drivers.interfaces import Frame, StereoCamera, Turntable
+from station.journal import fsync_write
 
 INDEX = "frames.jsonl"
 
@@ -44,15 +45,6 @@ class CapturedView:
 
 def _eye_dir(eye: str) -> str:
     return eye.replace("/", "_")
-
-
-def _fsync_write(path: Path, data: bytes) -> None:
-    tmp = path.with_suffix(path.suffix + ".part")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def _lines(scan_dir: Path) -> list[CapturedView]:
@@ -141,7 +133,7 @@ def _save(scan_dir: Path, frame: Frame, stop: int, angle: float, encoder: float,
     if not ok:
         raise OSError(f"could not encode the image of {frame.camera} at stop {stop}")
     data = png.tobytes()
-    _fsync_write(path, data)
+    fsync_write(path, data)
     h, w = frame.image.shape[:2]
     return CapturedView(stop, frame.camera, rel, hashlib.sha256(data).hexdigest(), angle, encoder,
                         frame.exposure_s, frame.timestamp, w, h)
