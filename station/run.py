@@ -55,7 +55,7 @@ class Run:
 
     def __init__(self, run_dir: Path, recipe: dict, station_file: Path | None, *,
                  progress=None, on_state=None, devices=None):
-        self.run_dir = Path(run_dir)
+        self.run_dir = Path(run_dir).absolute()  # paths below it join safely from any cwd
         self.recipe = recipe
         self.station_file = station_file
         self.history = replay(self.run_dir) if (self.run_dir / "journal.jsonl").exists() \

@@ -159,6 +159,20 @@ def test_a_run_goes_end_to_end_and_journals_everything(tmp_path, doubles):
     assert (run_dir / "recipe.yaml").exists() and (run_dir / "report" / "summary.json").exists()
 
 
+
+def test_a_run_directory_given_relative_to_the_working_directory_works(tmp_path, doubles,
+                                                                        monkeypatch):
+    """`botanybot run` with no --out makes runs/<id> relative to the cwd: paths must not double."""
+    rp = tmp_path / "rel.yaml"
+    rp.write_text(TINY.format(on_fault="retry", recon_timeout=60))
+    station = small_station(tmp_path)
+    monkeypatch.chdir(tmp_path)
+    run_dir = create_run(rp, station, Path("runs") / "rel")
+    assert not run_dir.is_absolute()
+    assert open_run(run_dir).execute() == "done"
+    assert not (tmp_path / "runs" / "rel" / "runs").exists()
+    assert replay(tmp_path / "runs" / "rel").outcome == "done"
+
 # every state that drives a device, each kind of fault reply (garbage: the station-file test)
 DEVICE_STATES = [("calibrating.rotating", "scan-turntable", "rotate", "timeout"),
                  ("calibrating.capturing", "zed-upper", "capture", "fault"),
