@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from drivers.atomic_files import fsync_write
 from drivers.interfaces import CameraIntrinsics, Frame
 from reconstruction.calibration import (
     CalibrationError,
@@ -92,7 +93,7 @@ def write_camera_model(scan_dir: str | Path, model: CameraModel) -> Path:
             raise FileExistsError(f"{path} already holds a different camera model; the scan "
                                   f"was taken with other cameras than these")
         return path
-    _atomic_write(path, json.dumps(doc, indent=1))
+    fsync_write(path, json.dumps(doc, indent=1).encode())
     return path
 
 
@@ -225,7 +226,7 @@ def calibrate_scan_dir(views_dir: str | Path, out_dir: str | Path, *,
     Path(out_dir).mkdir(parents=True, exist_ok=True)
     doc = calibration_to_json(calib, str(views_dir))
     doc["cameras"] = cameras.to_json()
-    _atomic_write(out, json.dumps(doc, indent=1))
+    fsync_write(out, json.dumps(doc, indent=1).encode())
     return out
 
 
@@ -322,7 +323,7 @@ def dataset_from_scan(scan_dir: str | Path, calibration_dir: str | Path | None,
     ds = capture_dataset(calib, frames, views, masker, meta)
     tmp = _fresh_partial(out)
     write_dataset(ds, tmp)
-    _atomic_write(tmp / CALIBRATION_FILE, json.dumps(calib_doc, indent=1))
+    fsync_write(tmp / CALIBRATION_FILE, json.dumps(calib_doc, indent=1).encode())
     problems = validate_dataset(tmp)
     if problems:  # what we wrote must read back clean
         raise CalibrationError(f"the written dataset does not validate: {problems[0]}")
@@ -368,12 +369,3 @@ def _place(tmp: Path, out: Path) -> None:
     if out.exists():
         out.rmdir()  # empty (checked by _adopt)
     os.replace(tmp, out)
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)

@@ -19,8 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
+from drivers.atomic_files import fsync_write
 from drivers.interfaces import DeviceError
-from station.journal import Journal, fsync_write, replay
+from station.journal import Journal, replay
 from station.machine import STAGE_ORDER, STAGES, TERMINAL, build_machine
 from station.recipe import check_against_station, dump_recipe, load_recipe
 from station.run_devices import DeviceBus

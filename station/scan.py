@@ -21,8 +21,8 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from drivers.atomic_files import fsync_write
 from drivers.interfaces import Frame, StereoCamera, Turntable
-from station.journal import fsync_write
 
 INDEX = "frames.jsonl"
 

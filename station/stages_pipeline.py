@@ -15,7 +15,7 @@ import shutil
 from contextlib import contextmanager
 from pathlib import Path
 
-from station.journal import fsync_write
+from drivers.atomic_files import fsync_write
 
 
 class StageNotBuilt(RuntimeError):

@@ -13,9 +13,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from drivers.atomic_files import fsync_write
 from drivers.interfaces import DeviceState, SafetyViolation
 from station import stages_pipeline
-from station.journal import fsync_write, read_records, replay, sha256_file
+from station.journal import read_records, replay, sha256_file
 from station.run import create_run, open_run
 from station.scan import read_index
 from station.stages import views_on_disk
