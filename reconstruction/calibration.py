@@ -733,15 +733,20 @@ def estimate_plant_frame(
     def all_res(p, vs):
         return np.concatenate([view_res(p, v) for v in vs])
 
+    def jacobian(p, vs, n_res):
+        """Central differences of the residuals over the active parameters."""
+        J = np.zeros((n_res, len(active)))
+        for c, a in enumerate(active):
+            dp = np.zeros(len(p))
+            dp[a] = 1e-7
+            J[:, c] = (all_res(p + dp, vs) - all_res(p - dp, vs)) / 2e-7
+        return J
+
     used = list(views)
     for _round in range(3):
         for _ in range(30):
             r = all_res(p, used)
-            J = np.zeros((len(r), len(active)))
-            for c, a in enumerate(active):
-                dp = np.zeros(len(p))
-                dp[a] = 1e-7
-                J[:, c] = (all_res(p + dp, used) - all_res(p - dp, used)) / 2e-7
+            J = jacobian(p, used, len(r))
             step = np.linalg.lstsq(J, -r, rcond=None)[0]
             p[active] += step
             if np.max(np.abs(step)) < 1e-10:
@@ -754,11 +759,7 @@ def estimate_plant_frame(
             break
         used = keep
     r = all_res(p, used)
-    J = np.zeros((len(r), len(active)))
-    for c, a in enumerate(active):
-        dp = np.zeros(len(p))
-        dp[a] = 1e-7
-        J[:, c] = (all_res(p + dp, used) - all_res(p - dp, used)) / 2e-7
+    J = jacobian(p, used, len(r))
     dof = max(len(r) - len(active), 1)
     cov = (r @ r / dof) * np.linalg.pinv(J.T @ J)
     T_tp = _plant_pose(p[0], p[1], p[5], p[2])
