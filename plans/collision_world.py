@@ -21,7 +21,6 @@ from dataclasses import dataclass
 
 import fcl
 import numpy as np
-import pinocchio as pin
 
 from plans.errors import PlantModelError
 from plans.geometry import frame_z_along, segment_distances
@@ -219,17 +218,7 @@ class CollisionWorld:
 
     def _capsule_ends(self, q) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """World rotation/translation of each capsule's link and the capsule ends at ``q``."""
-        r = self.robot
-        pin.framesForwardKinematics(r.model, r.data, r._q(q))
-        oMf = r.data.oMf
-        R = np.empty((len(self._link_fids), 3, 3))
-        t = np.empty((len(self._link_fids), 3))
-        for k, fid in enumerate(self._link_fids):
-            M = oMf[fid]
-            R[k], t[k] = M.rotation, M.translation
-        Rb, tb = r.T_world_base[:3, :3], r.T_world_base[:3, 3]
-        R = Rb @ R
-        t = t @ Rb.T + tb
+        R, t = self.robot.frames_world(q, self._link_fids)
         Rc, tc = R[self._cap_link_idx], t[self._cap_link_idx]
         A = (Rc @ self._cap_a[:, :, None])[:, :, 0] + tc
         B = (Rc @ self._cap_b[:, :, None])[:, :, 0] + tc

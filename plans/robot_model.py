@@ -141,18 +141,23 @@ class RobotModel:
             out.append((c, T[:3, :3] @ c.a + T[:3, 3], T[:3, :3] @ c.b + T[:3, 3]))
         return out
 
-    def surface_points(self, q) -> np.ndarray:
-        """World positions of both ends of every moving capsule, (2C, 3), capsule order:
-        what motion checks measure (the ring's ends bound the TCP's motion too)."""
+    def frames_world(self, q, frame_ids) -> tuple[np.ndarray, np.ndarray]:
+        """World rotations (F, 3, 3) and translations (F, 3) of ``frame_ids`` at ``q``: one
+        forward-kinematics pass, batched for the collision and motion checks' hot loops."""
         pin.framesForwardKinematics(self.model, self.data, self._q(q))
         oMf = self.data.oMf
-        R = np.empty((len(self._moving_fids), 3, 3))
-        t = np.empty((len(self._moving_fids), 3))
-        for k, fid in enumerate(self._moving_fids):
+        R = np.empty((len(frame_ids), 3, 3))
+        t = np.empty((len(frame_ids), 3))
+        for k, fid in enumerate(frame_ids):
             M = oMf[fid]
             R[k], t[k] = M.rotation, M.translation
         Rb, tb = self.T_world_base[:3, :3], self.T_world_base[:3, 3]
-        R, t = Rb @ R, t @ Rb.T + tb
+        return Rb @ R, t @ Rb.T + tb
+
+    def surface_points(self, q) -> np.ndarray:
+        """World positions of both ends of every moving capsule, (2C, 3), capsule order:
+        what motion checks measure (the ring's ends bound the TCP's motion too)."""
+        R, t = self.frames_world(q, self._moving_fids)
         Rc, tc = R[self._moving_idx], t[self._moving_idx]
         A = (Rc @ self._moving_a[:, :, None])[:, :, 0] + tc
         B = (Rc @ self._moving_b[:, :, None])[:, :, 0] + tc
