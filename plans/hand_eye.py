@@ -34,6 +34,7 @@ from plans.errors import PlanningError
 from plans.hand_eye_board import CalibrationBoard
 from plans.kinematics import IKSolver
 from plans.planner import JointPlanner, PlannerSettings
+from reconstruction.intrinsics import detect_board as detect_board_corners
 
 # --------------------------------------------------------------------------------------
 # Errors
@@ -100,16 +101,11 @@ class BoardView:
 def detect_board(image: np.ndarray, intrinsics: CameraIntrinsics, board: CalibrationBoard, *,
                  min_corners: int = 8) -> BoardView | None:
     """The board's pose in the camera, or None where fewer than ``min_corners`` were found."""
-    cvb = board.cv_board()
-    det = cv2.aruco.CharucoDetector(cvb)
-    img = np.asarray(image)
-    gray = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY) if img.ndim == 3 else img
-    corners, cids, _, _ = det.detectBoard(gray)
-    if cids is None or len(cids) < min_corners:
+    corners = detect_board_corners(image, None, min_corners=min_corners,
+                                   detector=cv2.aruco.CharucoDetector(board.cv_board()))
+    if corners is None:
         return None
-    obj, imgp = cvb.matchImagePoints(corners, cids)
-    obj = obj.reshape(-1, 3).astype(np.float64)
-    imgp = imgp.reshape(-1, 2).astype(np.float64)
+    cids, imgp, obj = corners.ids, corners.img_pts, corners.obj_pts
     K, dist = intrinsics.K, intrinsics.dist_coeffs
     ok, rvec, tvec = cv2.solvePnP(obj, imgp, K, dist, flags=cv2.SOLVEPNP_IPPE)
     if not ok:

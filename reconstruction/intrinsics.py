@@ -61,9 +61,10 @@ class IntrinsicsCalibration:
     per_view_rms_px: list[float] = field(default_factory=list)
 
 
-def detect_board(image: np.ndarray, spec: CharucoSpec, *, min_corners: int = 6,
+def detect_board(image: np.ndarray, spec: CharucoSpec | None, *, min_corners: int = 6,
                  detector: cv2.aruco.CharucoDetector | None = None) -> BoardView | None:
-    """The board's chessboard corners in one image (None if fewer than ``min_corners``)."""
+    """The board's chessboard corners in one image (None if fewer than ``min_corners``);
+    ``detector`` (and its board) replaces ``spec`` when given."""
     board = spec.board() if detector is None else detector.getBoard()
     det = detector or cv2.aruco.CharucoDetector(board)
     img = np.asarray(image)
