@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import threading
 import time
+from fnmatch import fnmatchcase
 from pathlib import Path
 from typing import Protocol
 
@@ -55,6 +56,16 @@ class ArmEnvironment(Protocol):
 
     def on_arm_motion(self, t: float, q: np.ndarray, T_world_links: dict[str, np.ndarray],
                       T_world_tcp: np.ndarray) -> list[Contact]: ...
+
+
+class _ContactRule:
+    """Which contacts a trajectory may make: object patterns, or ``link:object`` patterns."""
+
+    def __init__(self, entries: tuple[str, ...]):
+        self.entries = [e.split(":", 1) if ":" in e else ("*", e) for e in entries]
+
+    def permits(self, c: Contact) -> bool:
+        return any(fnmatchcase(c.link, lp) and fnmatchcase(c.obj, op) for lp, op in self.entries)
 
 
 class SimArm(Arm):
@@ -286,6 +297,10 @@ class SimArm(Arm):
                 timeout: float | None = None) -> ArmStatus:
         """Check, then step ``trajectory`` at 250 Hz; stop on a contact not in ``allowed_contacts``.
 
+        Entries are shell patterns (fnmatch) on the touched object, or ``"link:object"`` on
+        both: ``"ring_tool:leaf-*"`` lets the tool (only) touch leaves — what a controller can
+        ask of a real arm, whose force supervision cannot tell one leaf from another.
+
         A non-allowed contact the arm already has at the start (say, after a contact stop) is
         tolerated while it gets no deeper, so the arm can back out of it.
         """
@@ -302,7 +317,7 @@ class SimArm(Arm):
             if self._moving:
                 raise self._violation("busy: another trajectory is executing")
             self._moving = True
-        allowed = set(allowed_contacts)
+        allowed = _ContactRule(allowed_contacts)
         start_depth: dict[tuple[str, str], float] | None = None
         wall0 = time.monotonic()
         t_prev = 0.0
@@ -317,7 +332,7 @@ class SimArm(Arm):
                     raise DeviceFault(self.name, f"e-stopped at t={t:.3f} s; arm halted")
                 self._q = q.copy()
                 contacts = self._sense(t, q)
-                bad = [c for c in contacts if c.obj not in allowed]
+                bad = [c for c in contacts if not allowed.permits(c)]
                 if start_depth is None:
                     start_depth = {(c.link, c.obj): c.depth for c in bad}
                 bad = [c for c in bad if c.depth > start_depth.get((c.link, c.obj), -1.0) + 1e-4]

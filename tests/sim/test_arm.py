@@ -354,6 +354,21 @@ def test_allowed_contact_does_not_stop():
             assert [c.link for c in tool.contacts()] == ["ring_tool"]
 
 
+@pytest.mark.parametrize("rule, stops", [(("leaf_*",), False), (("ring_tool:leaf_*",), False),
+                                         (("link_7_r:leaf_*",), True), (("stem*",), True)])
+def test_allowed_contact_patterns(rule, stops):
+    """Patterns on the object, or ``link:object``: "the tool may touch leaves" without names."""
+    env = Recorder(contact_from_t=0.5)
+    with SimArm(env=env) as arm:
+        with SimRingTool(arm=arm):
+            if stops:
+                with pytest.raises(ContactDetected):
+                    arm.execute(smooth(np.zeros(7), dq(0, 0.4), 1.0), allowed_contacts=rule)
+            else:
+                st = arm.execute(smooth(np.zeros(7), dq(0, 0.4), 1.0), allowed_contacts=rule)
+                np.testing.assert_allclose(st.q, dq(0, 0.4))
+
+
 def test_obstacle_world_stop_and_back_out():
     arm = SimArm()
     q1 = np.array([0.4, -0.3, 0.0, 0.2, 0.0, 0.3, 0.0])
