@@ -10,7 +10,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
-from reconstruction.twin import attach, detect, normsplit, segment, skeleton, tipblade
+from reconstruction.twin import attach, detect, normsplit, segment, skeleton, splatsurface, tipblade
 from reconstruction.twin.frame import fit_frame
 from reconstruction.twin.loading import Cloud
 from reconstruction.twin.measure import measure_leaf
@@ -103,6 +103,12 @@ def build_twin(cloud: Cloud, detector: str = "ours", measure: str = "surface") -
         c.n_points = len(c.points)
     if not any(c.is_leaf for c in comps_sorted):
         notes.append("no leaves found")
+    if cloud.gaussians is not None:  # labels belong to the Gaussians, not the surface points
+        labels, segs, n_on = splatsurface.labels_for_gaussians(cloud.gaussians, cloud.points,
+                                                                labels, segs)
+        notes.append(f"splat model analysed through its rendered surface: {len(p_W)} surface "
+                     f"points; {n_on} of {len(labels)} Gaussians within "
+                     f"{splatsurface.LABEL_RADIUS * 1000:.0f} mm of it carry its labels")
     return Twin(comps_sorted, labels, T, frame.source, "m", "z", input_kind=cloud.kind,
                 detector=detector, notes=notes, segments=segs)
 

@@ -12,10 +12,23 @@ from scipy.sparse import coo_matrix
 from scipy.spatial import cKDTree
 
 
+def cell_keys(points: np.ndarray, size: float) -> np.ndarray:
+    """One int64 per point naming its grid cell, ordered as the (i, j, k) rows would sort
+    (1-D ``np.unique`` is an order of magnitude faster than ``np.unique(axis=0)``)."""
+    ijk = np.floor(points / size).astype(np.int64)
+    if len(ijk) == 0:
+        return np.zeros(0, np.int64)
+    ijk -= ijk.min(0)
+    span = ijk.max(0) + 1
+    if float(span[0]) * float(span[1]) * float(span[2]) >= 2.0 ** 62:
+        raise ValueError(f"cloud too large for a {size} m grid ({span} cells)")
+    return (ijk[:, 0] * span[1] + ijk[:, 1]) * span[2] + ijk[:, 2]
+
+
 def voxelize(points: np.ndarray, size: float, colors: np.ndarray | None = None):
     """(centroids (V,3), mean colours (V,3) or None, point→voxel index (n,), counts (V,))."""
-    keys = np.floor(points / size).astype(np.int64)
-    _, inv, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    _, inv, counts = np.unique(cell_keys(points, size), return_inverse=True,
+                               return_counts=True)
     inv = inv.ravel()
     cen = np.stack([np.bincount(inv, points[:, k]) for k in range(3)], 1) / counts[:, None]
     col = None

@@ -18,6 +18,9 @@ SLICE = 0.01  # m, slice height for the wall fits
 MIN_R, MAX_R = 0.02, 0.30  # m, pots we expect
 RING_COVER = 0.7  # fraction of 10° sectors a slice of wall must fill
 WALL_TOL = 0.008  # m, |r − R(z)| for a point to be wall (rim stands 4 mm out)
+# m: the first full ring may start this far above the lowest point (a reconstruction holds
+# the turntable and floaters under the pot, and its wall's lowest centimetres are thin)
+FIRST_RING = 0.05
 
 
 @dataclass
@@ -89,7 +92,7 @@ def fit_frame(points: np.ndarray) -> PlantFrame:
         if ring is None:
             if slices:
                 break
-            if zs > z0 + 2 * SLICE:  # no ring near the bottom: no pot in view
+            if zs > z0 + FIRST_RING:  # no ring near the bottom: no pot in view
                 break
         else:
             c_prev, r_prev = ring
@@ -102,6 +105,8 @@ def fit_frame(points: np.ndarray) -> PlantFrame:
         centre = np.median(cs, axis=0)
         body = slice(0, max(2, len(slices) - 2))  # leave out the rim slices
         b, a = np.polyfit(zc[body], rs[body], 1)
+        z_bottom = _wall_bottom(points, centre, z0, a, b, float(zc[0]) - 0.5 * SLICE)
+        a, zc, z0 = a + b * (z_bottom - z0), zc - (z_bottom - z0), z_bottom
         top = float(_wall_top(points, centre, z0, a, b, zc[-1] + 0.5 * SLICE))
         origin = np.array([centre[0], centre[1], z0])
         pot = PotCylinder(radius_bottom=float(a), radius_top=float(a + b * top), height=top)
@@ -109,6 +114,26 @@ def fit_frame(points: np.ndarray) -> PlantFrame:
     lo = points[z < z0 + 0.01]
     origin = np.array([*np.median(lo[:, :2], axis=0), z0])
     return PlantFrame(origin, "stem_base", None, None, None)
+
+
+def _wall_bottom(points, centre, z0, a, b, first_ring) -> float:
+    """The pot's bottom: walking down from the first full ring in 2 mm steps while the
+    points on the wall line still go round the pot.  Not simply the cloud's lowest point:
+    a reconstruction also holds the turntable and floaters under and beside the pot."""
+    p = points - [centre[0], centre[1], z0]
+    r = np.hypot(p[:, 0], p[:, 1])
+    zz = p[:, 2]
+    on = (zz < first_ring + SLICE) & (np.abs(r - (a + b * zz)) < 0.5 * WALL_TOL)
+    p, zz = p[on], zz[on]
+    step = 0.002
+    bottom = first_ring
+    while bottom - step > -SLICE:
+        sel = (zz >= bottom - step) & (zz < bottom)
+        if sel.sum() < 10 or _coverage(p[sel, :2], np.zeros(2)) < 0.5:
+            break
+        bottom -= step
+    sel = zz >= bottom - step  # the wall, without what lies under a gap below it
+    return z0 + (float(np.quantile(zz[sel], 0.002)) if sel.sum() >= 10 else bottom)
 
 
 def _wall_top(points, centre, z0, a, b, top_guess) -> float:

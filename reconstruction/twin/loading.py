@@ -30,6 +30,9 @@ class Cloud:
     keep: np.ndarray
     kind: str  # "points" or "splats"
     R_input_zup: np.ndarray  # 3×3 rotation taking the input axes to z-up axes
+    # a splat model's rendered surface: the Gaussian centres (N, 3) m, z up (NaN rows where
+    # not finite); ``points`` are then surface points and labels go back to these centres
+    gaussians: np.ndarray | None = None
 
     @property
     def n_input(self) -> int:
@@ -113,3 +116,22 @@ def load_cloud(path: str | Path, units: str = "m", up: str = "z") -> Cloud:
     R = up_rotation(up)
     pts = (xyz[valid] * UNITS[units]) @ R.T
     return Cloud(pts, None if rgb is None else rgb[valid], valid, kind, R)
+
+
+def load_input(path: str | Path, units: str = "m", up: str = "z",
+               splat_surface: bool = True) -> Cloud:
+    """:func:`load_cloud`, except that a 3DGS ``splats.ply`` becomes the surface its model
+    renders (see ``splatsurface``) unless ``splat_surface`` is False (the raw centres)."""
+    cloud = load_cloud(path, units, up)
+    if cloud.kind != "splats" or not splat_surface:
+        return cloud
+    from reconstruction.twin.splatsurface import surface_from_splats
+
+    xyz, _, _, _ = read_raw(path)
+    s = surface_from_splats(path, cloud.R_input_zup, UNITS[units])
+    pts = (s.points * UNITS[units]) @ cloud.R_input_zup.T
+    with np.errstate(invalid="ignore"):
+        cen = (xyz * UNITS[units]) @ cloud.R_input_zup.T
+    cen[~np.isfinite(xyz).all(1)] = np.nan
+    return Cloud(pts, s.colors, np.ones(len(pts), bool), "splats", cloud.R_input_zup,
+                 gaussians=cen)

@@ -8,6 +8,8 @@ import numpy as np
 from reconstruction.twin.frame import WALL_TOL, PlantFrame
 
 SOIL_BAND = 0.005  # m either side of the soil surface (lumps + noise)
+# m: the rim band (under and over the pot's top, out of the wall)
+RIM_DEPTH, RIM_UP, RIM_OUT = 0.02, 0.008, 0.012
 
 
 def pot_soil_masks(p_W: np.ndarray, frame: PlantFrame) -> tuple[np.ndarray, np.ndarray,
@@ -24,6 +26,8 @@ def pot_soil_masks(p_W: np.ndarray, frame: PlantFrame) -> tuple[np.ndarray, np.n
     z = p_W[:, 2]
     R = a + b * np.clip(z, 0.0, h)
     pot = (z <= h + 0.004) & (np.abs(r - R) <= WALL_TOL) & (z >= -0.01)
+    # the rim: a reconstruction's wall can sit a few mm inside its rim (thin lower wall)
+    pot |= (z <= h + RIM_UP) & (z >= h - RIM_DEPTH) & (r >= R - WALL_TOL) & (r <= R + RIM_OUT)
     inside = (r < R - WALL_TOL) & (z < h) & ~pot
     soil = none.copy()
     hidden = none.copy()

@@ -16,6 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from reconstruction.twin import analyze
+from reconstruction.twin.analyze import analyze_cloud
+from reconstruction.twin.loading import load_input
 from reconstruction.twin.ply import write_ply
 from sim.bench import format_table, write_json
 from sim.plants.generator import build_plant
@@ -73,35 +75,54 @@ def timing_30k(seed: int = 0) -> dict:
             "plant": "pepper-1"}
 
 
+def splats_file(splats: Path, name: str) -> Path | None:
+    """The reconstruction of preset ``name`` under ``splats``: ``<name>/splats.ply`` (the
+    output of ``botanybot reconstruct --out DIR/<name>``) or ``<name>/splats/splats.ply`` (a
+    run directory)."""
+    for rel in (Path(name) / "splats.ply", Path(name) / "splats" / "splats.ply"):
+        if (Path(splats) / rel).exists():
+            return Path(splats) / rel
+    return None
+
+
 def run(plants=None, json_path=None, *, density=DENSITY, noise=NOISE, seed=0,
-        splats: Path | None = None) -> dict:
+        splats: Path | None = None, plant_seed: int | None = None) -> dict:
+    """``plant_seed``: the generator seed of the plants (None: each preset's own); the
+    reconstructions must be of those plants (a simulated station scans ``sim.seed``)."""
     plants = list(plants or preset_names())
     rows, fig = [], {"sampled": {m: {} for m in METHODS}, "reconstruction": {m: {} for m in
                                                                           METHODS}}
     recon_note = None
     with tempfile.TemporaryDirectory() as tmp:
         for name in plants:
-            p = build_plant(name)
+            p = build_plant(name, plant_seed)
             s = sample_cloud(p, density, noise, seed)
             f = Path(tmp) / f"{name}.ply"
             write_ply(f, s.points, s.colors)
-            sources = [("sampled", f, s.truth)]
-            sp = None if splats is None else Path(splats) / name / "splats.ply"
-            if sp is not None and sp.exists():
-                from reconstruction.twin.loading import load_cloud
-
-                c = load_cloud(sp)
-                truth = np.full(c.n_input, -1)
-                truth[c.keep] = truth_for_points(p, c.points)
-                sources.append(("recon", sp, truth))
-            for src, path, truth in sources:
+            sources = [("sampled", f, s.truth, None, 0.0)]
+            sp = None if splats is None else splats_file(splats, name)
+            if sp is not None:
+                t0 = time.perf_counter()
+                c = load_input(sp)  # the rendered surface, once for both methods
+                t_surf = time.perf_counter() - t0
+                ok = np.isfinite(c.gaussians).all(1)
+                truth = np.full(len(c.gaussians), -1)  # truth per Gaussian, as labels.txt
+                truth[ok] = truth_for_points(p, c.gaussians[ok])
+                sources.append(("recon", sp, truth, c, t_surf))
+            for src, path, truth, cloud, t_surf in sources:
                 for m, (det, meas) in METHODS.items():
                     t0 = time.perf_counter()
-                    tw = analyze(path, None, detector=det, measure=meas)
-                    secs = time.perf_counter() - t0
+                    if cloud is None:
+                        tw = analyze(path, None, detector=det, measure=meas)
+                    else:
+                        tw = analyze_cloud(cloud, path, None, detector=det, measure=meas)
+                    secs = time.perf_counter() - t0 + t_surf
                     ev = evaluate(p, truth, tw)
                     ev["seconds"] = round(secs, 2)
                     ev["points"] = int(len(truth))
+                    if cloud is not None:
+                        ev["surface_points"] = int(len(cloud.points))
+                        ev["surface_seconds"] = round(t_surf, 2)
                     key = "sampled" if src == "sampled" else "reconstruction"
                     fig[key][m][name] = ev
                     rows.append(_row(name, src, m, ev, secs))
@@ -135,8 +156,11 @@ def run(plants=None, json_path=None, *, density=DENSITY, noise=NOISE, seed=0,
                                          "(target ≤ 30 s on 2 cores)"))
     rows.append(("targets", "seg ≥ 95 %, det ≥ 95 %, L MAE ≤ 0.5 cm, W MAE ≤ 0.4 cm, "
                             "A MRE ≤ 10 %"))
-    print(format_table(rows, "bench segmentation (MAE cm / MRE %)"))
-    settings = {"plants": plants, "density_per_m2": density, "noise_rms_m": noise,
+    print(format_table(rows, "bench segmentation (MAE cm / MRE %; plants: "
+                       + ("preset seeds" if plant_seed is None else f"seed {plant_seed}")
+                       + ")"))
+    settings = {"plants": plants, "plant_seed": plant_seed if plant_seed is not None else
+                "preset default", "density_per_m2": density, "noise_rms_m": noise,
                 "seed": seed, "splats": None if splats is None else str(splats),
                 "methods": {k: {"detector": v[0], "measure": v[1]} for k, v in METHODS.items()}}
     return write_json(json_path, "segmentation", settings, fig)
@@ -151,6 +175,19 @@ def register(benchsub, load_station_cfg) -> None:
     b.add_argument("--noise", type=float, default=NOISE, help="m RMS of the point noise")
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--splats", type=Path, default=None,
-                   help="directory with <preset>/splats.ply reconstructions to score too")
-    b.set_defaults(func=lambda a: run(a.plants or None, a.json, density=a.density,
-                                      noise=a.noise, seed=a.seed, splats=a.splats) and 0)
+                   help="directory with <preset>/splats.ply (or <preset>/splats/splats.ply) "
+                        "reconstructions to score too")
+    b.add_argument("--plant-seed", type=int, default=None,
+                   help="generator seed of the plants (default: each preset's own; with "
+                        "--splats: the station's sim.seed, the plants its scans show)")
+    b.set_defaults(func=lambda a: _run_cli(a, load_station_cfg))
+
+
+def _run_cli(a, load_station_cfg) -> int:
+    plant_seed = a.plant_seed
+    if plant_seed is None and a.splats is not None:
+        sim_cfg = (load_station_cfg(None) or {}).get("sim", {}) or {}
+        plant_seed = int(sim_cfg.get("seed", 0))
+    run(a.plants or None, a.json, density=a.density, noise=a.noise, seed=a.seed,
+        splats=a.splats, plant_seed=plant_seed)
+    return 0

@@ -1,0 +1,109 @@
+"""The surface a splat model renders: on its surface, blind to what is hidden inside it."""
+
+import numpy as np
+import pytest
+import torch
+
+from reconstruction.splats.model import init_splats
+from reconstruction.splats.ply import write_ply as write_splats
+from reconstruction.twin import splatsurface
+from reconstruction.twin.loading import load_input, up_rotation
+from reconstruction.twin.splatsurface import (
+    labels_for_gaussians,
+    render_surface,
+    surface_from_splats,
+    virtual_cameras,
+)
+
+R_SHELL = 0.05
+
+
+def _shell_model(path, hidden=200, seed=0):
+    """Opaque small Gaussians on a 5 cm sphere around (0, 0, 0.1), and ``hidden`` opaque ones
+    inside it (like the Gaussians a trainer leaves inside the pot)."""
+    rng = np.random.default_rng(seed)
+    d = rng.normal(size=(6000, 3))
+    shell = R_SHELL * d / np.linalg.norm(d, axis=1, keepdims=True)
+    inner = rng.uniform(-0.02, 0.02, size=(hidden, 3))
+    pts = np.concatenate([shell, inner]) + [0.0, 0.0, 0.1]
+    col = np.tile([0.2, 0.6, 0.2], (len(pts), 1))
+    m = init_splats(torch.tensor(pts), torch.tensor(col), 0.002, 0, opacity=0.95)
+    write_splats(path, m)
+    return pts, len(shell)
+
+
+@pytest.fixture
+def coarse(monkeypatch):
+    monkeypatch.setattr(splatsurface, "PIXEL_M", 0.003)  # small images: a fast test
+
+
+def test_cameras_look_at_the_box_centre_for_any_up_axis():
+    for up in ("z", "y", "-x"):
+        R = up_rotation(up)  # rows: z-up axes in input coordinates
+        lo, hi = np.array([-0.1, -0.1, 0.0]), np.array([0.1, 0.1, 0.3])
+        views, K = virtual_cameras(lo, hi, R, elevations=(20.0,), azimuths=4, size=100)
+        centre_in = R.T @ (0.5 * (lo + hi))
+        up_in = R.T @ np.array([0.0, 0.0, 1.0])
+        for vm in views:
+            p = vm[:3, :3] @ centre_in + vm[:3, 3]
+            assert p[2] > 0
+            assert np.allclose(K[:2, :2] @ (p[:2] / p[2]) + K[:2, 2], [49.5, 49.5], atol=1e-6)
+        for vm in views[:-1]:  # ring views: image y points down, against up
+            assert (vm[:3, :3] @ up_in)[1] < -0.5
+
+
+def test_median_depth_is_the_front_surface(tmp_path):
+    f = tmp_path / "splats.ply"
+    _shell_model(f)
+    from reconstruction.splats.ply import read_ply
+
+    model = read_ply(f)
+    eye = np.array([0.0, -0.3, 0.1])
+    vm = splatsurface._look_at(eye, np.array([0.0, 0.0, 0.1]), np.array([0.0, 0.0, 1.0]))
+    K = np.array([[200.0, 0, 49.5], [0, 200.0, 49.5], [0, 0, 1]])
+    rgb, acc, depth = render_surface(model, vm, K, 100, 100)
+    assert acc[50, 50] > 0.9 and acc[0, 0] < 0.1
+    assert abs(depth[50, 50] - (0.3 - R_SHELL)) < 0.003  # the near side of the shell
+    assert np.isnan(depth[0, 0])
+    assert np.allclose(rgb[50, 50], [0.2, 0.6, 0.2], atol=0.05)
+
+
+def test_surface_lies_on_the_shell_and_hidden_gaussians_get_no_label(tmp_path, coarse):
+    f = tmp_path / "splats.ply"
+    pts, n_shell = _shell_model(f)
+    s = surface_from_splats(f, np.eye(3))
+    r = np.linalg.norm(s.points - [0.0, 0.0, 0.1], axis=1)
+    assert len(s.points) > 3000
+    assert np.median(np.abs(r - R_SHELL)) < 0.002
+    assert (r < R_SHELL - 0.01).mean() < 0.01  # nothing of the hidden core shows
+    lab, seg, n_on = labels_for_gaussians(pts, s.points, np.full(len(s.points), 7),
+                                          np.full(len(s.points), 3))
+    assert (lab[:n_shell] == 7).mean() > 0.75 and (lab[n_shell:] == -1).all()
+    assert n_on == int((lab == 7).sum()) and (seg[lab == 7] == 3).all()
+
+
+def test_splat_input_is_loaded_as_its_surface_in_metres(tmp_path, coarse):
+    f = tmp_path / "splats.ply"
+    pts, _ = _shell_model(f)
+    c = load_input(f)
+    assert c.kind == "splats" and c.gaussians.shape == (len(pts), 3)
+    assert len(c.points) == len(c.keep) and c.keep.all()
+    raw = load_input(f, splat_surface=False)
+    assert len(raw.points) == len(pts) and raw.gaussians is None
+
+
+def test_labels_for_gaussians_handles_nan_and_empty_surface():
+    cen = np.array([[0.0, 0, 0], [np.nan, 0, 0], [1.0, 0, 0]])
+    lab, seg, n = labels_for_gaussians(cen, np.array([[0.0, 0, 0.001]]), np.array([4]),
+                                       np.array([9]))
+    assert lab.tolist() == [4, -1, -1] and seg.tolist() == [9, -1, -1] and n == 1
+    lab, _, n = labels_for_gaussians(cen, np.zeros((0, 3)), np.zeros(0, int), np.zeros(0, int))
+    assert (lab == -1).all() and n == 0
+
+
+def test_model_with_no_opaque_gaussian_is_a_clear_error(tmp_path):
+    f = tmp_path / "splats.ply"
+    m = init_splats(torch.zeros(5, 3), torch.zeros(5, 3), 0.002, 0, opacity=0.01)
+    write_splats(f, m)
+    with pytest.raises(ValueError, match="opaque"):
+        surface_from_splats(f, np.eye(3))
