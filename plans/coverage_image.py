@@ -1,0 +1,317 @@
+"""Achieved view coverage measured from the inspection image (issue 7 part 5, closed loop).
+
+No truth: the twin's prediction is the prior.  It says where to look (the leaf's predicted
+pixels after the motion and at rest, widened by a margin for model and registration error),
+what the leaf's two sides look like (colours learned from this image pair: the hidden side
+where the prediction shows it, the other side where the before image shows the leaf at rest)
+and what surface area a pixel stands for.  With a before image, only pixels that changed can
+be the newly revealed side: the scene around the leaf stands still, so a neighbour's underside
+that was already in view is not counted.
+
+Pixels are classified by nearest neighbours in Lab colour among three classes — hidden side,
+the leaf's other side, everything else — then cleaned (opening, components that touch the
+prior), and summed with the prediction's per-pixel area (nearest predicted pixel for pixels
+the prediction did not cover).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import cv2
+import numpy as np
+from scipy.spatial import cKDTree
+
+if TYPE_CHECKING:
+    from plans.coverage import CoveragePrediction
+
+MARGIN_PX = 24  # search margin around the predicted leaf: ≈ 1.4 cm at 0.5 m with f = 880 px
+CHANGE_LEVEL = 8.0  # Lab units (lightness weighted down): a pixel changed
+LIGHTNESS_WEIGHT = 1.0  # lightness counts fully: a leaf over a like-coloured one differs in shading
+MIN_SAMPLES = 40  # colour samples a class needs to be modelled
+MAX_SAMPLES = 3000  # per class, for speed
+K_NEAREST = 7
+OTHER_LEVEL = 8.0  # Lab units: a leaf pixel this far from both its sides' colours ...
+OTHER_RATIO = 0.5  # ... and twice as close to the surroundings' is not the leaf
+SLACK_PX = 3  # the fitted leaf's outline is good to a few pixels
+RING_PX = 8  # and to this many where the image changed (the twin's outline is not exact)
+VEIN_PX = 3  # thin lines of the other colour inside the hidden side are veins
+NOVEL_LEVEL = 12.0  # Lab units from every sample of the leaf's known side: the other side
+DEEP_PX = 8  # this deep inside the predicted hidden side a pixel counts even if it is still
+FIT_SPAN_DEG = 20.0  # the turn is searched this far either side of the planned one
+SHIFT_PX = 12  # and the image shift (registration error) this far, then a quarter of it
+
+
+@dataclass
+class MeasuredCoverage:
+    """Coverage achieved, as the image shows it."""
+
+    coverage: float
+    mask: np.ndarray  # (H, W) bool, pixels of the target leaf's hidden side
+    notes: list[str] = field(default_factory=list)
+    area: float = 0.0  # m², visible hidden-side area
+    pixels: int = 0
+    fitted_angle: float | None = None  # rad, the leaf's turn as the image shows it
+
+    def summary(self) -> dict:
+        return {"coverage": round(self.coverage, 4), "area_m2": self.area,
+                "pixels": self.pixels, "notes": list(self.notes)}
+
+
+def _disk(r: int) -> np.ndarray:
+    r = max(int(r), 1)
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+
+
+def _dilate(m: np.ndarray, r: int) -> np.ndarray:
+    return cv2.dilate(m.astype(np.uint8), _disk(r)).astype(bool)
+
+
+def _erode(m: np.ndarray, r: int) -> np.ndarray:
+    return cv2.erode(m.astype(np.uint8), _disk(r)).astype(bool)
+
+
+def _lab(img: np.ndarray, blur: bool = False) -> np.ndarray:
+    if blur:  # against sensor noise when differencing; not for classifying (edges would mix)
+        img = cv2.GaussianBlur(img, (3, 3), 0)
+    return cv2.cvtColor(img, cv2.COLOR_RGB2Lab).astype(np.float32)
+
+
+def _pick(feat: np.ndarray, mask: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    x = feat[mask]
+    if len(x) > MAX_SAMPLES:
+        x = x[rng.choice(len(x), MAX_SAMPLES, replace=False)]
+    return x
+
+
+def _check_image(img, shape, what: str) -> np.ndarray:
+    a = np.asarray(img)
+    if a.ndim != 3 or a.shape[2] != 3 or a.dtype != np.uint8:
+        raise ValueError(f"{what} must be an H×W×3 uint8 RGB image, got {a.dtype} {a.shape}")
+    if a.shape[:2] != shape:
+        raise ValueError(f"{what} is {a.shape[1]}×{a.shape[0]} but the prediction is for "
+                         f"{shape[1]}×{shape[0]} pixels (another camera mode?)")
+    return a
+
+
+def _area_per_pixel(pred: CoveragePrediction) -> np.ndarray:
+    """m² per pixel everywhere: the prediction's own where it has one, else the nearest
+    predicted leaf pixel's (the leaf sits a little off its prediction, at about that depth)."""
+    src = pred.leaf_pixel_area if pred.leaf_pixel_area is not None else pred.pixel_area
+    have = src > 0
+    if not have.any():
+        return np.zeros_like(src)
+    _, lab = cv2.distanceTransformWithLabels((~have).astype(np.uint8), cv2.DIST_L2, 5,
+                                             labelType=cv2.DIST_LABEL_PIXEL)
+    idx = np.zeros(int(lab.max()) + 1, np.int64)
+    ys, xs = np.nonzero(have)
+    idx[lab[ys, xs]] = ys * src.shape[1] + xs
+    return src.ravel()[idx[lab]].reshape(src.shape)
+
+
+def measure_coverage(image_rgb: np.ndarray, prediction: CoveragePrediction, *,
+                     image_before: np.ndarray | None = None, margin_px: int = MARGIN_PX,
+                     seed: int = 0) -> MeasuredCoverage:
+    """The coverage achieved, from the inspection image after the motion (and the image before
+    it, if given), with ``prediction`` (made with ``masks=True``) as the prior.
+
+    With a before image and a prediction that can be redone at other angles, the leaf's turn
+    is first fitted to what changed in the image (the mechanics rarely turns a leaf by exactly
+    the planned angle), and that fitted prediction is the prior for the rest.
+    """
+    pred = prediction
+    shape = pred.leaf_mask.shape
+    after = _check_image(image_rgb, shape, "image_rgb")
+    before = None if image_before is None else _check_image(image_before, shape, "image_before")
+    notes: list[str] = []
+    rest = pred.rest_leaf_mask if pred.rest_leaf_mask is not None else pred.leaf_mask
+    rest_vis = pred.rest_visible_mask if pred.rest_visible_mask is not None else \
+        np.zeros(shape, bool)
+    if pred.leaf_pixel_area is None:
+        raise ValueError("the prediction has no per-pixel areas: predict with masks=True")
+    if not (pred.leaf_mask | rest).any():
+        return MeasuredCoverage(0.0, np.zeros(shape, bool),
+                                ["the twin puts the leaf outside the image: nothing to measure"])
+    rng = np.random.default_rng(seed)
+    f_after = _lab(after)
+    changed = np.ones(shape, bool)
+    f_before = None
+    if before is not None:
+        f_before = _lab(before)
+        changed = _changed(_lab(after, blur=True), _lab(before, blur=True))
+        roi0 = _dilate(pred.leaf_mask | rest, margin_px)
+        if (changed & roi0).sum() < MIN_SAMPLES:
+            rc = pred.rest_coverage if np.isfinite(pred.rest_coverage) else 0.0
+            return MeasuredCoverage(float(rc), rest_vis.copy(),
+                                    ["nothing changed near the leaf: it did not move (slipped "
+                                     "or was never touched); the twin's coverage at rest"])
+        if pred.repredict is not None and pred.motion is not None:
+            pred, fit_note = _fit_turn(pred, changed, rest, margin_px)
+            notes.append(fit_note)
+            rest = pred.rest_leaf_mask if pred.rest_leaf_mask is not None else pred.leaf_mask
+            if pred.rest_visible_mask is not None:
+                rest_vis = pred.rest_visible_mask
+    prior = pred.leaf_mask | rest
+    roi = _dilate(prior, margin_px)
+    cand = roi & changed
+    # colour samples of the three classes: hidden side, the leaf's other side, the rest
+    oth_side = pred.leaf_mask & ~pred.visible_mask
+    if f_before is not None:
+        vis_s = np.concatenate([_pick(f_before, _erode(rest & ~rest_vis, 2), rng),
+                                _pick(f_after, _erode(oth_side, 2) & cand, rng)])
+        oth_s = np.concatenate([_pick(f_after, roi & ~_dilate(pred.leaf_mask, 4), rng),
+                                _pick(f_before, roi & ~_dilate(rest, 4), rng)])
+    else:
+        vis_s = _pick(f_after, _erode(oth_side, 2), rng)
+        oth_s = _pick(f_after, roi & ~_dilate(prior, margin_px // 2), rng)
+    # (away from the edges of what changed too: an edge is half something that stood still)
+    hid = _pick(f_after, _erode(pred.visible_mask, 2) & _erode(cand, 2), rng)
+    if len(hid) < MIN_SAMPLES and f_before is not None:
+        # the twin shows (almost) none of the hidden side, yet the leaf moved: colours new on
+        # the moved leaf, unlike its known side, are the hidden one
+        novel = _novel(f_after, _erode(pred.leaf_mask, 1) & cand, vis_s, rng)
+        notes.append(f"{len(hid)} px show the hidden side where it was predicted; "
+                     f"{len(novel)} new colours on the moved leaf taken for it")
+        hid = np.concatenate([hid, novel])
+    if len(hid) < MIN_SAMPLES:
+        return MeasuredCoverage(0.0, np.zeros(shape, bool),
+                                notes + ["the hidden side shows nowhere near the leaf"])
+    # the hidden side can only be where the (fitted) leaf is, a few pixels either way; in a ring
+    # around it only where the image changed (the leaf moved in) and no pushed neighbour went
+    core = roi & _dilate(pred.leaf_mask, SLACK_PX)
+    if before is not None:  # a still pixel is a neighbour that was there, unless deep inside
+        core &= changed | _erode(pred.visible_mask, DEEP_PX)
+    ring = roi & _dilate(pred.leaf_mask, RING_PX) & changed & ~core
+    if pred.change_mask is not None:
+        ring &= ~(pred.change_mask & ~_dilate(pred.leaf_mask | rest, SLACK_PX))
+    mask = np.zeros(shape, bool)
+    # on the leaf: which side (its two colours), unless clearly something else shows there
+    ys, xs = np.nonzero(core)
+    if len(ys) and len(vis_s):
+        f = f_after[ys, xs]
+        side = _vote(f, [hid, vis_s])
+        d_leaf = np.minimum(_nearest(f, hid), _nearest(f, vis_s))
+        other = (_nearest(f, oth_s) < OTHER_RATIO * d_leaf) & (d_leaf > OTHER_LEVEL)
+        keep = (side == 0) & ~other
+        mask[ys[keep], xs[keep]] = True
+    elif len(ys):
+        mask[ys, xs] = _vote(f_after[ys, xs], [hid, oth_s]) == 0
+    ys, xs = np.nonzero(ring)
+    if len(ys):
+        keep = _vote(f_after[ys, xs], [hid, vis_s, oth_s]) == 0
+        mask[ys[keep], xs[keep]] = True
+    # veins across the hidden side take the other side's colour (pepper veins are underside
+    # green): close over them, within where the side may be, then drop specks
+    mask = cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_CLOSE, _disk(VEIN_PX)).astype(bool)
+    mask &= core | ring
+    mask = cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_OPEN, _disk(1)).astype(bool)
+    area_px = _area_per_pixel(pred)
+    area = float(area_px[mask].sum())
+    cov = float(np.clip(area / pred.leaf_area, 0.0, 1.0)) if pred.leaf_area > 0 else 0.0
+    if area / max(pred.leaf_area, 1e-12) > 1.05:
+        notes.append("measured area exceeds the twin's leaf area: clipped to 1")
+    return MeasuredCoverage(cov, mask, notes, area, int(mask.sum()),
+                            None if pred.motion is None else float(pred.motion.angle))
+
+
+def _shift(a: np.ndarray | None, dx: int, dy: int) -> np.ndarray | None:
+    """``a`` moved by (dx, dy) pixels, zeros (False) where nothing moved in."""
+    if a is None or (dx == 0 and dy == 0):
+        return a
+    out = np.zeros_like(a)
+    H, W = a.shape[:2]
+    out[max(dy, 0):H + min(dy, 0), max(dx, 0):W + min(dx, 0)] = \
+        a[max(-dy, 0):H + min(-dy, 0), max(-dx, 0):W + min(-dx, 0)]
+    return out
+
+
+def _shifted(p: CoveragePrediction, dx: int, dy: int) -> CoveragePrediction:
+    """The prediction's images moved by (dx, dy): what registration error does to them."""
+    if dx == 0 and dy == 0:
+        return p
+    return dataclasses.replace(
+        p, visible_mask=_shift(p.visible_mask, dx, dy), leaf_mask=_shift(p.leaf_mask, dx, dy),
+        pixel_area=_shift(p.pixel_area, dx, dy),
+        leaf_pixel_area=_shift(p.leaf_pixel_area, dx, dy),
+        change_mask=_shift(p.change_mask, dx, dy),
+        rest_leaf_mask=_shift(p.rest_leaf_mask, dx, dy),
+        rest_visible_mask=_shift(p.rest_visible_mask, dx, dy))
+
+
+def _fit_turn(pred: CoveragePrediction, changed: np.ndarray, rest: np.ndarray,
+              margin_px: int) -> tuple[CoveragePrediction, str]:
+    """The prediction re-made at the turn angle, and moved by the image shift, whose change
+    (leaf and pushed neighbours, moved and uncovered) best covers what changed in the image:
+    scans of the angle about the planned one and of the shift (registration error), twice."""
+    a0 = float(pred.motion.angle)
+    roi = _dilate(pred.leaf_mask | rest, 2 * margin_px)
+    obs = changed & roi
+    cache: dict[float, CoveragePrediction] = {round(a0, 5): pred}
+
+    def at(a: float) -> CoveragePrediction:
+        a = round(a, 5)
+        if a not in cache:  # the leaf at rest is the same whatever the turn
+            cache[a] = dataclasses.replace(pred.repredict(a), rest_leaf_mask=pred.rest_leaf_mask,
+                                           rest_visible_mask=pred.rest_visible_mask,
+                                           rest_coverage=pred.rest_coverage)
+        return cache[a]
+
+    def score(a: float, dx: int, dy: int) -> float:
+        p = at(a)
+        m = p.change_mask if p.change_mask is not None else p.leaf_mask | rest
+        m = _shift(m, dx, dy) & roi
+        return float((m & obs).sum() / max((m | obs).sum(), 1))
+
+    span = max(np.radians(FIT_SPAN_DEG), 0.5 * abs(a0))
+    best, dx, dy = a0, 0, 0
+    s = {a: score(a, 0, 0) for a in best + np.linspace(-span, span, 9)}  # the turn alone
+    best = max(s, key=s.get)
+    for r in (SHIFT_PX, SHIFT_PX // 4):  # then the shift at that turn
+        _, dx, dy = max((score(best, dx + u, dy + v), dx + u, dy + v)
+                        for u in (-r, 0, r) for v in (-r, 0, r))
+    for _ in range(2):  # then both together, each time ± one step of the scan before
+        span /= 4
+        r = SHIFT_PX // 4
+        _, best, dx, dy = max((score(a, dx + u, dy + v), a, dx + u, dy + v)
+                              for a in best + np.linspace(-span, span, 9)
+                              for u in (-r, 0, r) for v in (-r, 0, r))
+    sc = score(best, dx, dy)
+    note = (f"leaf turn fitted to the image: {np.degrees(best):.1f}° (planned "
+            f"{np.degrees(a0):.1f}°), shift ({dx}, {dy}) px, overlap {sc:.2f}")
+    return _shifted(at(best), dx, dy), note
+
+def _changed(f_after: np.ndarray, f_before: np.ndarray) -> np.ndarray:
+    """Pixels whose colour changed (not just their shading) between the two images."""
+    d = f_after - f_before
+    d[..., 0] *= LIGHTNESS_WEIGHT
+    dist = cv2.medianBlur(np.sqrt((d * d).sum(axis=2)).astype(np.float32), 5)  # keeps edges
+    return _dilate(_erode(dist > CHANGE_LEVEL, 1), 1)
+
+
+
+def _vote(f: np.ndarray, classes: list[np.ndarray]) -> np.ndarray:
+    """Index of the class most of each colour's nearest samples belong to."""
+    X = np.concatenate([c for c in classes if len(c)])
+    y = np.concatenate([np.full(len(c), i) for i, c in enumerate(classes) if len(c)])
+    k = min(K_NEAREST, len(X))
+    _, nn = cKDTree(X).query(f, k=k)
+    nn = nn.reshape(len(f), k)
+    votes = np.stack([(y[nn] == i).sum(1) for i in range(len(classes))], 1)
+    return votes.argmax(1)
+
+
+def _nearest(f: np.ndarray, samples: np.ndarray) -> np.ndarray:
+    if not len(samples):
+        return np.full(len(f), np.inf)
+    return cKDTree(samples).query(f, k=1)[0]
+
+
+def _novel(feat: np.ndarray, where: np.ndarray, known: np.ndarray,
+           rng: np.random.Generator) -> np.ndarray:
+    """Colours at ``where`` farther than NOVEL_LEVEL from every ``known`` sample."""
+    x = _pick(feat, where, rng)
+    if not len(x) or not len(known):
+        return x
+    return x[cKDTree(known).query(x, k=1)[0] > NOVEL_LEVEL]

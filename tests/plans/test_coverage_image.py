@@ -1,0 +1,95 @@
+"""Measured coverage on painted images of a synthetic twin: the prior, the fit, the fallbacks."""
+
+import numpy as np
+import pytest
+from test_coverage import INTR, cam_pose, facing_leaf, pot, stem, twin_of
+
+from plans.coverage import LeafMotion, predict_coverage
+from plans.coverage_image import measure_coverage
+
+TOP = (60, 110, 40)  # leaf top: darker green
+BACK = (118, 162, 88)  # underside: lighter
+GREY = (205, 205, 200)
+
+
+def paint(pred, rng, *, at_rest=False, extra=None):
+    """An image of what ``pred`` predicts: grey background, the leaf's two sides in their
+    colours, a little sensor noise; ``extra`` = (mask, colour) painted last."""
+    img = np.empty(pred.leaf_mask.shape + (3,), np.float64)
+    img[:] = GREY
+    if at_rest:
+        img[pred.rest_leaf_mask] = TOP
+        img[pred.rest_visible_mask] = BACK
+    else:
+        img[pred.leaf_mask] = TOP
+        img[pred.visible_mask] = BACK
+    if extra is not None:
+        img[extra[0]] = extra[1]
+    img += rng.normal(0, 2.0, img.shape)
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+@pytest.fixture()
+def scene():
+    lf = facing_leaf()
+    st = stem(3, [[0.012, -0.1, 0.05], [0.012, -0.1, 0.3]], 0.004, "main_stem")
+    return twin_of(pot(), st, lf), lf
+
+
+def test_painted_prediction_measures_as_predicted(scene):
+    tw, lf = scene
+    rng = np.random.default_rng(0)
+    m = LeafMotion(lf.base, np.array([1.0, 0, 0]), np.radians(140))
+    pred = predict_coverage(tw, 10, m, cam_pose(), INTR, "underside")
+    assert 0.6 < pred.coverage < 0.95  # the stem hides a strip
+    before, after = paint(pred, rng, at_rest=True), paint(pred, rng)
+    with_before = measure_coverage(after, pred, image_before=before)
+    assert with_before.coverage == pytest.approx(pred.coverage, abs=0.03)
+    iou = (with_before.mask & pred.visible_mask).sum() / (with_before.mask |
+                                                          pred.visible_mask).sum()
+    assert iou > 0.9
+    after_only = measure_coverage(after, pred)
+    assert after_only.coverage == pytest.approx(pred.coverage, abs=0.03)
+
+
+def test_what_the_image_hides_is_not_counted(scene):
+    tw, lf = scene
+    rng = np.random.default_rng(1)
+    m = LeafMotion(lf.base, np.array([1.0, 0, 0]), np.radians(140))
+    pred = predict_coverage(tw, 10, m, cam_pose(), INTR, "underside")
+    half = pred.visible_mask.copy()
+    rows = np.nonzero(half.any(axis=1))[0]
+    half[: rows[len(rows) // 2]] = False  # the upper half of the revealed side ...
+    hidden = pred.visible_mask & ~half
+    # ... stays hidden behind something (grey) that stands in front, before and after
+    in_front = (hidden, (150, 150, 160))
+    after = paint(pred, rng, extra=in_front)
+    got = measure_coverage(after, pred, image_before=paint(pred, rng, at_rest=True,
+                                                           extra=in_front))
+    want = pred.pixel_area[half].sum() / pred.leaf_area
+    assert got.coverage == pytest.approx(want, abs=0.04)
+    assert got.coverage < pred.coverage - 0.2
+
+
+def test_the_turn_is_fitted_to_the_image(scene):
+    tw, lf = scene
+    rng = np.random.default_rng(2)
+    planned = LeafMotion(lf.base, np.array([1.0, 0, 0]), np.radians(125))
+    true = LeafMotion(lf.base, np.array([1.0, 0, 0]), np.radians(145))
+    pred = predict_coverage(tw, 10, planned, cam_pose(), INTR, "underside")
+    real = predict_coverage(tw, 10, true, cam_pose(), INTR, "underside")
+    got = measure_coverage(paint(real, rng), pred, image_before=paint(real, rng, at_rest=True))
+    assert np.degrees(got.fitted_angle) == pytest.approx(145, abs=4)
+    assert got.coverage == pytest.approx(real.coverage, abs=0.04)
+    assert any("fitted" in n for n in got.notes)
+
+
+def test_a_leaf_that_did_not_move_keeps_its_rest_coverage(scene):
+    tw, lf = scene
+    rng = np.random.default_rng(3)
+    m = LeafMotion(lf.base, np.array([1.0, 0, 0]), np.radians(140))
+    pred = predict_coverage(tw, 10, m, cam_pose(), INTR, "underside")
+    still = paint(pred, rng, at_rest=True)
+    got = measure_coverage(still, pred, image_before=still)
+    assert got.coverage == pred.rest_coverage == 0.0
+    assert "did not move" in got.notes[0]
