@@ -419,10 +419,12 @@ def run_hand_eye(arm: Arm, camera: Camera, world: CollisionWorld, board: Calibra
 
 def hand_eye_at_site(arm: Arm, camera: Camera, site, board: CalibrationBoard, *,
                      poses: int = 10, seed: int = 0, keep_out_radius: float = 0.22,
-                     execute=None, capture=None) -> HandEyeRun:
+                     execute=None, capture=None, planning_time_s: float | None = None
+                     ) -> HandEyeRun:
     """The whole routine at the inspection site (``plans.site.InspectionSite``): a collision
     world with a keep-out cylinder over the plate, the camera guessed from the site's camera
-    box, ``poses`` board presentations from where the arm is, then :func:`run_hand_eye`."""
+    box, ``poses`` board presentations from where the arm is, then :func:`run_hand_eye`
+    (``planning_time_s`` per move: give a loaded station PC more than the default)."""
     from plans.robot_model import RobotModel
 
     robot = RobotModel(T_world_base=site.T_world_base)
@@ -435,7 +437,9 @@ def hand_eye_at_site(arm: Arm, camera: Camera, site, board: CalibrationBoard, *,
     if len(qs) < 4:
         raise TooFewPoses(len(qs), 4, "the pose search found too few collision-free "
                                       "configurations showing the board")
-    return run_hand_eye(arm, camera, world, board, qs, execute=execute, capture=capture)
+    budget = {} if planning_time_s is None else {"planning_time_s": planning_time_s}
+    return run_hand_eye(arm, camera, world, board, qs, execute=execute, capture=capture,
+                        **budget)
 
 
 def write_hand_eye(result: HandEyeResult, path) -> None:
