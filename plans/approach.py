@@ -67,6 +67,23 @@ def tool_pose(centre: np.ndarray, normal: np.ndarray, offset: float, toward: np.
     return T
 
 
+def leaf_tool_pose(point: np.ndarray, normal: np.ndarray, offset: float, toward: np.ndarray,
+                   yaw: float = 0.0, *, tilt: float = 0.0,
+                   tilt_axis: np.ndarray | None = None) -> np.ndarray:
+    """:func:`tool_pose` at any blade ``point`` (not only the centre), the ring tilted by
+    ``tilt`` about ``tilt_axis`` (the leaf's principal axis) — the tool pose set searched by
+    plans.primitives when the pose under the centre is blocked."""
+    T = tool_pose(np.asarray(point, float), np.asarray(normal, float), offset,
+                  np.asarray(toward, float), yaw)
+    if tilt and tilt_axis is not None:
+        a = np.asarray(tilt_axis, float)
+        a = a / np.linalg.norm(a)
+        K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+        R = np.eye(3) + np.sin(tilt) * K + (1 - np.cos(tilt)) * K @ K
+        T[:3, :3] = R @ T[:3, :3]
+    return T
+
+
 def approach_goals(world: CollisionWorld, centre, normal, side: str, offset: float,
                    yaws_deg) -> list[np.ndarray]:
     """Candidate TCP poses below (``side='below'``) or above a leaf centre."""

@@ -1,0 +1,312 @@
+"""One leaf's inspection as step methods the station (or a bench) drives: choose → align →
+position → manipulate → capture → retract → adjust (retry) …
+
+Why steps, and devices only through ``call``: the station journals every device command through
+its bus (``call(device, method, *args, **kwargs)``) and may be killed between any two steps; a
+bench passes a direct call.  The state needed to continue a leaf (attempts so far, the current
+π and its plan) goes to ``to_json`` and comes back through ``from_json``.
+
+Safety: the plate turns only with the arm parked (align checks the plan's start pose against
+the arm; the turntable's own interlock refuses otherwise); every arm segment runs with the
+contact rule of its plan (the ring may touch the target leaf only); an unexpected contact makes
+the arm raise ContactDetected — the arm then backs out along the way it came and parks, and the
+error goes up to the caller with the leaf's outcome set to "stopped".
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from drivers.interfaces import ContactDetected, DeviceError, JointTrajectory
+from plans.inspection_policy import (
+    Candidate,
+    InspectionChoice,
+    InspectionContext,
+    InspectionParams,
+    Skip,
+    choose,
+    motion_for,
+)
+from plans.plan_file import plan_from_dict, plan_to_dict
+from plans.primitives import leaf_model
+from plans.timing import time_path
+
+PARK_TOLERANCE = 0.01  # rad: the arm counts as parked this close to q_park (every joint)
+ANGLE_TOLERANCE = np.radians(0.5)  # the plate must land this close to the planned θ
+PRESS = ("lift", "push")
+RELEASE = ("lower", "release")
+
+
+class InspectionStateError(RuntimeError):
+    """A step was called out of order (e.g. manipulate before position)."""
+
+
+def _reverse(traj: JointTrajectory) -> JointTrajectory:
+    """The same motion backwards (rest to rest, so the mirrored timing is as valid)."""
+    T = traj.times[-1]
+    return JointTrajectory(T - traj.times[::-1], traj.positions[::-1].copy())
+
+
+class LeafInspection:
+    """The per-leaf loop of the paper, closed: measured coverage below ``threshold`` → adjust
+    and retry, up to ``attempts`` motions."""
+
+    def __init__(self, ctx: InspectionContext, leaf_id: int, mode: str = "auto",
+                 threshold: float = 0.75, attempts: int = 3):
+        if not 0 < threshold <= 1:
+            raise ValueError(f"coverage threshold must be in (0, 1], got {threshold}")
+        if attempts < 1:
+            raise ValueError(f"attempts must be ≥ 1, got {attempts}")
+        self.ctx, self.leaf_id, self.mode = ctx, int(leaf_id), mode
+        self.threshold, self.attempts = float(threshold), int(attempts)
+        self.choice: InspectionChoice | None = None
+        self.skip: Skip | None = None
+        self.history: list[dict] = []  # one entry per attempt
+        self.tried: set = set()
+        self.done_segments: list[str] = []
+        self.angle: float | None = None  # plate encoder angle after align
+        self.before: np.ndarray | None = None
+        self.outcome: str = "pending"  # pending | observed | below_threshold | skipped | stopped
+        self._prefer: dict = {}
+        self._min_beta = 0.0
+        self._hinge = 0  # hinge hypothesis planned under
+
+    # ---- planning --------------------------------------------------------------------------
+    def choose(self) -> InspectionChoice | Skip:
+        t0 = time.perf_counter()
+        r = choose(self.ctx, self.leaf_id, self.mode, exclude=frozenset(self.tried),
+                   min_beta=self._min_beta, prefer=self._prefer, hinge=self._hinge)
+        if isinstance(r, Skip):
+            self.skip, self.choice = r, None
+            if not self.history:
+                self.outcome = "skipped"
+            return r
+        self.choice, self.skip = r, None
+        self.tried.add(r.candidate.key())
+        self._prefer = r.prefer
+        self._full_prediction()
+        self.done_segments = []
+        self.history.append({"attempt": len(self.history) + 1, "params": r.params.to_json(),
+                             "predicted_coverage": r.predicted_coverage, "side": r.side,
+                             "planning_s": round(time.perf_counter() - t0, 3),
+                             "plan_duration_s": round(r.plan.duration, 3), "notes": r.notes})
+        return r
+
+    def _full_prediction(self) -> None:
+        """The chosen π's prediction with masks (the measurement's prior) and the tool, at its
+        final pose, as an occluder."""
+        ch, ctx = self.choice, self.ctx
+        try:
+            from plans.coverage import ring_tool_parts
+        except ImportError:
+            ring_tool_parts = None
+        press = next(s for s in ch.plan.segments if s.name in PRESS)
+        T_world_tcp = ctx.robot.fk(press.trajectory.positions[-1])
+        T_plant_tcp = np.linalg.inv(ctx.T_world_plant(ch.params.theta)) @ T_world_tcp
+        leaf = leaf_model(ctx.twin, self.leaf_id).with_hinge(ch.candidate.hinge)
+        kw = {}
+        if ring_tool_parts is not None:
+            kw["tool_parts_W"] = ring_tool_parts(T_plant_tcp)
+        ch.prediction = ctx.predict(ctx.twin, self.leaf_id, motion_for(ctx, leaf, ch.params.beta),
+                                    ctx.T_cam_plant(ch.params.theta), ctx.intrinsics, ch.side,
+                                    **kw)
+        ch.predicted_coverage = float(ch.prediction.coverage)
+
+    def _require(self, *done: str) -> InspectionChoice:
+        if self.choice is None:
+            raise InspectionStateError(f"leaf {self.leaf_id}: no plan chosen (call choose())")
+        missing = [d for d in done if d not in self.done_segments]
+        if missing:
+            raise InspectionStateError(f"leaf {self.leaf_id}: step needs {missing} done first")
+        return self.choice
+
+    # ---- execution -------------------------------------------------------------------------
+    def align(self, call, turntable, *, arm=None, camera=None, out_dir=None) -> float:
+        """Turn the plate to the chosen θ (the arm parked).  With ``camera`` the before image
+        is taken there too.  Returns the encoder angle."""
+        ch = self._require()
+        if arm is not None:
+            q = np.asarray(call(arm, "joint_positions"), float)
+            if np.max(np.abs(q - self.ctx.q_park)) > PARK_TOLERANCE:
+                raise InspectionStateError("the arm is not parked: the plate must not turn")
+        enc = float(call(turntable, "rotate_to", float(ch.params.theta)))
+        d = abs((enc - ch.params.theta + np.pi) % (2 * np.pi) - np.pi)
+        if d > ANGLE_TOLERANCE:
+            raise DeviceError(getattr(turntable, "name", "turntable"),
+                              f"plate landed {np.degrees(d):.2f}° from the planned angle")
+        self.angle = enc
+        self.done_segments = ["align"]
+        if camera is not None:
+            frame = call(camera, "capture")
+            self.before = np.asarray(frame.image)
+            if out_dir is not None:
+                self._write_image(Path(out_dir) / f"before-{len(self.history)}.png", self.before)
+        return enc
+
+    def _run(self, call, arm, names) -> None:
+        ch = self.choice
+        allowed_names = tuple(self.ctx.contact_names(self.leaf_id))
+        for seg in ch.plan.segments:
+            if seg.name not in names:
+                continue
+            allowed = allowed_names if seg.allowed_contacts else ()
+            try:
+                call(arm, "execute", seg.trajectory, allowed_contacts=allowed)
+            except ContactDetected as e:
+                self.outcome = "stopped"
+                self.history[-1]["stopped"] = {"segment": seg.name, "error": str(e)[:300]}
+                self._back_out(call, arm, seg)
+                raise
+            self.done_segments.append(seg.name)
+
+    def _back_out(self, call, arm, seg) -> None:
+        """After a contact stop: back along the way in to the park pose (segments done so far
+        reversed, the interrupted one from where the arm stands)."""
+        ch = self.choice
+        q_now = np.asarray(call(arm, "joint_positions"), float)
+        P = seg.trajectory.positions
+        k = int(np.argmin(np.linalg.norm(P - q_now, axis=1)))
+        notes = self.history[-1].setdefault("back_out", [])
+        allowed = tuple(self.ctx.contact_names(self.leaf_id))
+        try:
+            if k > 0:
+                path = np.vstack([q_now, P[:k + 1][::-1]])
+                traj = time_path(self.ctx.robot, path, self.ctx.limits)
+                call(arm, "execute", traj, allowed_contacts=allowed)
+            done = [s for s in ch.plan.segments if s.name in self.done_segments]
+            for s in reversed(done):
+                call(arm, "execute", _reverse(s.trajectory), allowed_contacts=allowed)
+            notes.append("backed out to the start pose")
+        except Exception as e:  # noqa: BLE001 — report, the caller raises the contact anyway
+            notes.append(f"could not back out ({type(e).__name__}: {str(e)[:200]}); the arm "
+                         f"stays where it stopped: an operator must clear it")
+
+    def position(self, call, arm) -> None:
+        """Transit to the stand-off pose and slide in to just off the blade."""
+        self._require("align")
+        q = np.asarray(call(arm, "joint_positions"), float)
+        if np.max(np.abs(q - self.choice.plan.q_start)) > PARK_TOLERANCE:
+            raise InspectionStateError("the arm is not where the plan starts (parked)")
+        self._run(call, arm, ("transit", "approach"))
+
+    def manipulate(self, call, arm) -> None:
+        """Lift or push, turning the tool by φ."""
+        self._require("align")
+        self._run(call, arm, PRESS)
+
+    def capture(self, call, camera, out_dir=None) -> dict:
+        """The inspection image with the leaf held; measured and predicted coverage."""
+        ch = self._require(*[s for s in ("lift", "push") if any(
+            g.name == s for g in self.choice.plan.segments)])
+        frame = call(camera, "capture")
+        img = np.asarray(frame.image)
+        m = self.ctx.measure(img, ch.prediction, image_before=self.before, seed=self.ctx.seed)
+        rec = {"measured_coverage": float(m.coverage), "predicted_coverage":
+               float(ch.predicted_coverage), "measure_notes": list(m.notes)}
+        if out_dir is not None:
+            p = self._write_image(Path(out_dir) / f"after-{len(self.history)}.png", img)
+            rec["image"] = str(p)
+        self.history[-1].update(rec)
+        self.last_image = img
+        return rec
+
+    def retract(self, call, arm) -> None:
+        """Release the leaf, retreat along the way in, park."""
+        self._require("align")
+        self._run(call, arm, RELEASE + ("retreat", "park"))
+
+    def adjust(self, measured: float | dict) -> bool:
+        """Pick the next π after an attempt measured ``measured``; False when the leaf is done
+        (observed, or nothing left to try).  Too little coverage with the leaf moving as
+        predicted → a bigger lift next; much less than predicted (a slip, a neighbour in the
+        way) → another θ/φ/placement first."""
+        c = float(measured["measured_coverage"] if isinstance(measured, dict) else measured)
+        if self.history:
+            self.history[-1]["measured_coverage"] = c
+        if c >= self.threshold:
+            self.outcome = "observed"
+            return False
+        self.outcome = "below_threshold"
+        if len(self.history) >= self.attempts or self.mode == "paper":
+            return False
+        ch = self.choice
+        rest = getattr(ch.prediction, "rest_coverage", float("nan")) if ch else float("nan")
+        if ch is not None and c >= ch.predicted_coverage - 0.15:
+            self._min_beta = abs(ch.params.beta) + np.radians(5)  # it moved, but not enough
+        elif (ch is not None and np.isfinite(rest) and c <= rest + 0.1
+              and ch.params.manipulation.path == "arc"):
+            # the leaf did not turn (slipped off the ring): the hinge guess is wrong — the ring
+            # circled the wrong axis; plan under the next hypothesis
+            self._hinge, self._min_beta, self._prefer = self._hinge + 1, 0.0, {}
+        else:  # it did not do what the twin said: avoid the same θ and placement
+            self._prefer = {}
+        r = self.choose()
+        return not isinstance(r, Skip)
+
+    def run(self, call, turntable, arm, camera, out_dir=None) -> dict:
+        """All steps for one leaf (a bench's loop; the station calls the steps itself)."""
+        r = self.choice or self.choose()
+        while not isinstance(r, Skip):
+            self.align(call, turntable, arm=arm, camera=camera, out_dir=out_dir)
+            self.position(call, arm)
+            self.manipulate(call, arm)
+            rec = self.capture(call, camera, out_dir)
+            self.retract(call, arm)
+            if not self.adjust(rec):
+                break
+            r = self.choice
+        return self.to_json()
+
+    # ---- files -----------------------------------------------------------------------------
+    @staticmethod
+    def _write_image(path: Path, img: np.ndarray) -> Path:
+        import cv2
+
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if path.exists():
+            raise FileExistsError(f"{path} exists: captured images are never overwritten")
+        if not cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
+            raise OSError(f"could not write {path}")
+        return path
+
+    def to_json(self) -> dict:
+        d = {"leaf_id": self.leaf_id, "mode": self.mode, "threshold": self.threshold,
+             "attempts": self.attempts, "outcome": self.outcome, "history": self.history,
+             "tried": [list(k) for k in self.tried], "done_segments": self.done_segments,
+             "angle_rad": self.angle, "min_beta_rad": self._min_beta, "hinge": self._hinge,
+             "skip": None if self.skip is None else {"reason": self.skip.reason,
+                                                     "details": self.skip.details}}
+        if self.choice is not None:
+            ch = self.choice
+            d["choice"] = {"params": ch.params.to_json(), "side": ch.side,
+                           "predicted_coverage": ch.predicted_coverage,
+                           "candidate": list(ch.candidate.key()) + [ch.candidate.predicted],
+                           "plan": plan_to_dict(ch.plan), "notes": ch.notes}
+        return d
+
+    @classmethod
+    def from_json(cls, ctx: InspectionContext, d: dict) -> LeafInspection:
+        """Continue a leaf from its stored state (the plan comes back as it was planned; its
+        prediction is recomputed, not stored)."""
+        li = cls(ctx, int(d["leaf_id"]), d["mode"], float(d["threshold"]), int(d["attempts"]))
+        li.outcome, li.history = d["outcome"], list(d["history"])
+        li.tried = {tuple(k) for k in d["tried"]}
+        li.done_segments = list(d["done_segments"])
+        li.angle, li._min_beta = d.get("angle_rad"), float(d.get("min_beta_rad", 0.0))
+        li._hinge = int(d.get("hinge", 0))
+        if d.get("skip"):
+            li.skip = Skip(li.leaf_id, d["skip"]["reason"], d["skip"].get("details", {}))
+        c = d.get("choice")
+        if c:
+            th, kind, beta, f, path, h, pred = c["candidate"]
+            cand = Candidate(float(th), kind, float(beta), float(f), path, float(pred), int(h),
+                             c["side"])
+            li.choice = InspectionChoice(li.leaf_id, li.mode, InspectionParams.from_json(
+                c["params"]), plan_from_dict(c["plan"]), c["side"],
+                float(c["predicted_coverage"]), None, list(c.get("notes", [])))
+            li.choice.candidate, li.choice.prefer = cand, {}
+            li._full_prediction()
+        return li

@@ -1,0 +1,514 @@
+"""The paper's inspection primitives — rotation alignment, tool positioning, manipulation —
+each ending in a collision-checked :class:`~plans.plan_file.Plan`.
+
+Why one module: the three primitives share one leaf model (centre, top normal, principal axis
+q_i, hinge) taken from the twin, and the plan is only meaningful for all three together (the
+turntable angle moves the plant in the arm's world; the tool pose decides which motions can
+follow).  Everything here reads the twin and the registration, never simulator truth.
+
+Frames: W = plant frame (the twin's), ``world`` = the station world of the planner
+(site.T_world_base · T_base_plant puts W there), ``cam`` = inspection camera (OpenCV axes).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from drivers.interfaces import JointLimits
+from plans.approach import leaf_tool_pose, timed_and_checked
+from plans.cartesian import cartesian_path
+from plans.collision_world import CollisionWorld
+from plans.errors import (
+    CartesianPathError,
+    GoalInCollisionError,
+    NoPathError,
+    PlanningError,
+    PlantModelError,
+    UnreachableError,
+)
+from plans.kinematics import IKSolver
+from plans.plan_file import Plan, PlanSegment, world_digest
+from plans.planner import JointPlanner, goal_configuration
+from plans.timing import TimingSettings
+
+SIDES = {"lift": "below", "push": "above"}
+PETIOLE_REACH = 0.02  # m: a side stem ending this close to the blade base is its petiole
+
+
+def _unit(v) -> np.ndarray:
+    v = np.asarray(v, float)
+    n = np.linalg.norm(v)
+    if n < 1e-12:
+        raise PlantModelError("a zero-length direction in the leaf model")
+    return v / n
+
+
+def rotation(axis, angle: float) -> np.ndarray:
+    """3×3 right-handed rotation by ``angle`` about unit ``axis`` (Rodrigues)."""
+    a = _unit(axis)
+    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+def transform(T: np.ndarray, p) -> np.ndarray:
+    return np.asarray(T, float)[:3, :3] @ np.asarray(p, float) + np.asarray(T, float)[:3, 3]
+
+
+# ---- the leaf ---------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class LeafModel:
+    """One twin leaf as the primitives need it (in whatever frame it was transformed to).
+
+    ``axis`` is q_i (blade base → tip) made orthogonal to ``normal`` (the top side, up-ish);
+    ``hinge`` is where the leaf turns when lifted: the petiole's attachment on its stem if the
+    twin knows the petiole, else the blade base; ``length`` the longest box extent (the paper's
+    d is a fraction of it)."""
+
+    leaf_id: int
+    centre: np.ndarray
+    normal: np.ndarray
+    axis: np.ndarray
+    hinge: np.ndarray
+    length: float
+    points: np.ndarray
+    petiole: int | None = None  # twin id of its petiole (the ring may touch it with the blade)
+    hinges: tuple = ()  # hinge hypotheses, most likely first (``hinge`` is one of them)
+
+    @property
+    def hinge_axis(self) -> np.ndarray:
+        """Unit axis a lift turns the leaf about (right-handed, + lifts the tip toward +normal)."""
+        return _unit(np.cross(self.axis, self.normal))
+
+    def transformed(self, T: np.ndarray) -> LeafModel:
+        R = np.asarray(T, float)[:3, :3]
+        return replace(self, centre=transform(T, self.centre), normal=R @ self.normal,
+                       axis=R @ self.axis, hinge=transform(T, self.hinge),
+                       points=np.asarray(self.points) @ R.T + np.asarray(T)[:3, 3],
+                       hinges=tuple(transform(T, h) for h in self.hinges))
+
+    def with_hinge(self, k: int) -> LeafModel:
+        """The same leaf under hinge hypothesis ``k`` (0 = the most likely)."""
+        if not self.hinges:
+            return self
+        return replace(self, hinge=np.asarray(self.hinges[min(k, len(self.hinges) - 1)]))
+
+    def lever(self, offset: float) -> float:
+        """Distance from the hinge axis of the blade point ``offset`` m along q_i from the
+        centre."""
+        v = self.centre + offset * self.axis - self.hinge
+        a = self.hinge_axis
+        return float(np.linalg.norm(v - (v @ a) * a))
+
+
+def leaf_model(twin, leaf_id: int) -> LeafModel:
+    """The :class:`LeafModel` of twin leaf ``leaf_id`` in the plant frame W."""
+    try:
+        c = twin.component(int(leaf_id))
+    except KeyError:
+        raise PlantModelError(f"the twin has no component {leaf_id}") from None
+    if not c.is_leaf:
+        raise PlantModelError(f"twin component {leaf_id} is a {c.cls}, not a leaf")
+    pts = np.asarray(c.points, float).reshape(-1, 3)
+    if len(pts) < 3:
+        raise PlantModelError(f"twin leaf {leaf_id} has {len(pts)} points; need ≥ 3")
+    centre = np.asarray(c.centre, float)
+    if c.normal is not None:
+        n = _unit(c.normal)
+    else:
+        n = np.linalg.svd(pts - pts.mean(0), full_matrices=False)[2][2]
+        n = n if n[2] >= 0 else -n
+    q = np.asarray(c.direction, float)
+    q = q - (q @ n) * n
+    if np.linalg.norm(q) < 1e-6:
+        raise PlantModelError(f"twin leaf {leaf_id}: principal axis along its normal")
+    base = np.asarray(c.base if c.base is not None else centre - 0.5 * q, float)
+    petiole, hinges = None, []
+    chain = _stem_chain(twin, c, base)
+    if chain:
+        petiole = int(chain[0].id)
+        hinges.append(np.asarray(chain[0].polyline.points[0], float))  # petiole on its stem
+        if len(chain) > 1:  # petioles merged near the main stem (a rosette): its attachment
+            hinges.append(np.asarray(chain[-1].polyline.points[0], float))
+    hinges.append(base)
+    # farthest first: an arc about a hinge guessed too far is flatter than the true one and still
+    # turns the leaf the right way; one guessed too near sweeps the ring inward and off the blade
+    hinges.sort(key=lambda h: -float(np.linalg.norm(centre - h)))
+    hinge = hinges[0]
+    s = c.shape
+    length = float("nan") if s is None else float(s.length_obb)
+    if not np.isfinite(length) and s is not None:
+        length = float(s.length)
+    if not np.isfinite(length) or length <= 0:
+        length = float(np.ptp(pts @ _unit(q)))
+    return LeafModel(int(leaf_id), centre, n, _unit(q), hinge, length, pts, petiole,
+                     tuple(hinges))
+
+
+def _stem_chain(twin, leaf, base) -> list:
+    """The side stems from the blade base toward the main stem: the first is the petiole if
+    it ends at the blade base; each next one continues where the previous one starts."""
+    out, cur, end = [], leaf, base
+    while cur.parent is not None:
+        try:
+            p = twin.component(int(cur.parent))
+        except KeyError:
+            break
+        if p.cls != "side_stem" or p.polyline is None or len(p.polyline.points) < 2 \
+                or np.linalg.norm(np.asarray(p.polyline.points[-1]) - end) > PETIOLE_REACH:
+            break
+        out.append(p)
+        cur, end = p, np.asarray(p.polyline.points[0], float)
+    return out
+
+
+# ---- (a) rotation alignment -------------------------------------------------------------------
+def camera_direction_on_plate(reg) -> np.ndarray:
+    """Unit direction, in the plate frame at angle 0, from the plate toward the camera,
+    horizontal (the plate's xy plane): where q_i must point for the leaf to face the camera."""
+    T_cam_tt0 = np.asarray(reg.T_cam_turntable0, float)
+    R_tt0_cam = T_cam_tt0[:3, :3].T
+    g = R_tt0_cam @ np.array([0.0, 0.0, -1.0])  # camera -z: from the scene toward the camera
+    g[2] = 0.0
+    return _unit(g)
+
+
+def alignment_angle(reg, leaf: LeafModel, toward: bool = False) -> float:
+    """θ* (plate angle, rad, in (-π, π]) that turns the leaf's principal axis q_i (projected on
+    the plate) onto the camera's optical axis: along it (the paper: q_i aligned with the camera
+    z axis, the tip pointing away from the lens, so the camera looks along the blade from its
+    base) or, ``toward=True``, against it (the tip toward the lens).  ``leaf`` in W."""
+    R_tt_plant = np.asarray(reg.T_turntable_plant, float)[:3, :3]
+    q = R_tt_plant @ leaf.axis
+    if np.hypot(q[0], q[1]) < 1e-3:
+        raise PlantModelError(f"leaf {leaf.leaf_id} points straight up or down: no plate angle "
+                              f"aligns it with the camera")
+    g = camera_direction_on_plate(reg) * (1.0 if toward else -1.0)
+    th = np.arctan2(g[1], g[0]) - np.arctan2(q[1], q[0])
+    return float((th + np.pi) % (2 * np.pi) - np.pi)
+
+
+def alignment_error(reg, leaf: LeafModel, angle: float, toward: bool = False) -> float:
+    """Angle (rad, ≥ 0) between q_i and its aligned direction at plate ``angle``."""
+    d = (angle - alignment_angle(reg, leaf, toward) + np.pi) % (2 * np.pi) - np.pi
+    return float(abs(d))
+
+
+def alignment_angles(reg, leaf: LeafModel, eps: float, n: int = 5,
+                     toward: bool = False) -> list[float]:
+    """The alignment set A_rotate sampled: θ* and ``n - 1`` more within ±``eps``, nearest first."""
+    if eps < 0 or n < 1:
+        raise ValueError("eps must be ≥ 0 and n ≥ 1")
+    th = alignment_angle(reg, leaf, toward)
+    if n == 1 or eps == 0:
+        return [th]
+    d = np.linspace(-eps, eps, n if n % 2 else n + 1)
+    d = sorted(d, key=lambda x: (abs(x), x))[:n]
+    return [float((th + x + np.pi) % (2 * np.pi) - np.pi) for x in d]
+
+
+def hidden_side(leaf_W: LeafModel, T_cam_plant: np.ndarray) -> str:
+    """The leaf side the camera does not see at rest: "underside" when it sees the top."""
+    c_cam = np.linalg.inv(np.asarray(T_cam_plant, float))[:3, 3]  # camera centre in W
+    return "underside" if leaf_W.normal @ (c_cam - leaf_W.centre) > 0 else "top"
+
+
+# ---- (b) tool positioning ---------------------------------------------------------------------
+@dataclass(frozen=True)
+class ToolPlacement:
+    """Where the ring meets the leaf: ``side`` below (lift) or above (push) the blade point
+    ``offset`` m along q_i from the centre; ring parallel to the blade, turned ``yaw`` about the
+    normal and tilted ``tilt`` about q_i; the transit ends ``standoff`` m off the blade."""
+
+    side: str
+    offset: float = 0.0
+    yaw: float = 0.0
+    tilt: float = 0.0
+    standoff: float = 0.05
+
+    def to_json(self) -> dict:
+        return {"side": self.side, "offset_m": self.offset, "yaw_rad": self.yaw,
+                "tilt_rad": self.tilt, "standoff_m": self.standoff}
+
+    @classmethod
+    def from_json(cls, d: dict) -> ToolPlacement:
+        return cls(d["side"], float(d["offset_m"]), float(d["yaw_rad"]), float(d["tilt_rad"]),
+                   float(d["standoff_m"]))
+
+
+def placement_grid(leaf: LeafModel, side: str, *, offsets=(0.0, 0.15, -0.15, 0.3),
+                   yaws_deg=(0.0, 25.0, -25.0, 50.0, -50.0), tilts_deg=(0.0, 10.0, -10.0),
+                   standoffs=(0.05, 0.03, 0.015)) -> list[ToolPlacement]:
+    """The tool pose set searched: offsets (fractions of the leaf length, along q_i), ring yaw
+    and tilt, stand-off distances; the paper's pose (centre, no tilt, 5 cm) first."""
+    if side not in ("below", "above"):
+        raise ValueError(f"side must be 'below' or 'above', got {side!r}")
+    out = []
+    for so in standoffs:
+        for f in offsets:
+            for t in tilts_deg:
+                for y in yaws_deg:
+                    out.append(ToolPlacement(side, float(f) * leaf.length, np.radians(y),
+                                             np.radians(t), float(so)))
+    return out
+
+
+def contact_pose(leaf_world: LeafModel, placement: ToolPlacement, toward) -> np.ndarray:
+    """TCP pose with the ring's plane on the blade at the placement's point (world frame)."""
+    p = leaf_world.centre + placement.offset * leaf_world.axis
+    return leaf_tool_pose(p, leaf_world.normal, 0.0, toward, placement.yaw,
+                          tilt=placement.tilt, tilt_axis=leaf_world.axis)
+
+
+def offset_pose(T_contact: np.ndarray, side: str, distance: float) -> np.ndarray:
+    """``T_contact`` moved ``distance`` m off the blade, to the placement's side."""
+    T = np.array(T_contact, float)
+    T[:3, 3] += (-1.0 if side == "below" else 1.0) * distance * T[:3, 2]
+    return T
+
+
+# ---- (c) manipulation ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Manipulation:
+    """Lift (from below) or push (from above): the contact point travels ``d`` m while the tool
+    turns ``phi`` rad about the leaf's hinge axis.  ``path`` "arc": the contact point circles the
+    estimated hinge, so the ring stays under the same blade point (ours); "line": straight up or
+    down (the paper's x_lift / x_push)."""
+
+    kind: str
+    d: float
+    phi: float
+    path: str = "arc"
+
+    def __post_init__(self):
+        if self.kind not in SIDES:
+            raise ValueError(f"manipulation must be 'lift' or 'push', got {self.kind!r}")
+        if self.path not in ("arc", "line"):
+            raise ValueError(f"manipulation path must be 'arc' or 'line', got {self.path!r}")
+        if not self.d > 0:
+            raise ValueError(f"lift/push distance must be positive, got {self.d}")
+
+    @property
+    def sign(self) -> float:
+        return 1.0 if self.kind == "lift" else -1.0
+
+    def leaf_angle(self, leaf: LeafModel, offset: float) -> float:
+        """How far the leaf turns about its hinge (rad, + = tip toward +normal) when the blade
+        point ``offset`` along q_i follows the tool (the arc's angle; for a line, the angle at
+        which the hinge circle through that point is left behind by the chord)."""
+        r = max(leaf.lever(offset), 1e-3)
+        if self.path == "arc":
+            return self.sign * 2.0 * np.arcsin(min(1.0, self.d / (2.0 * r)))
+        p0 = leaf.centre + offset * leaf.axis
+        p1 = p0 + self.sign * self.d * np.array([0.0, 0.0, 1.0])
+        a = leaf.hinge_axis
+        v0, v1 = p0 - leaf.hinge, p1 - leaf.hinge
+        v0, v1 = v0 - (v0 @ a) * a, v1 - (v1 @ a) * a
+        return float(np.arctan2(np.cross(v0, v1) @ a, v0 @ v1))
+
+    def poses(self, leaf_world: LeafModel, T_contact: np.ndarray, offset: float,
+              n: int = 6) -> list[np.ndarray]:
+        """TCP poses after the contact one, ``n`` of them (world frame)."""
+        a = leaf_world.hinge_axis
+        out = []
+        beta = self.leaf_angle(leaf_world, offset)
+        for k in range(1, n + 1):
+            s = k / n
+            T = np.array(T_contact, float)
+            R_tool = rotation(a, self.sign * s * self.phi)
+            T[:3, :3] = R_tool @ T_contact[:3, :3]
+            if self.path == "arc":
+                Rb = rotation(a, s * beta)
+                T[:3, 3] = leaf_world.hinge + Rb @ (T_contact[:3, 3] - leaf_world.hinge)
+            else:
+                T[:3, 3] = T_contact[:3, 3] + self.sign * s * self.d * np.array([0, 0, 1.0])
+            out.append(T)
+        return out
+
+    def to_json(self) -> dict:
+        return {"kind": self.kind, "d_m": self.d, "phi_rad": self.phi, "path": self.path}
+
+    @classmethod
+    def from_json(cls, d: dict) -> Manipulation:
+        return cls(d["kind"], float(d["d_m"]), float(d["phi_rad"]), d.get("path", "arc"))
+
+
+def paper_distance(length: float) -> float:
+    """The paper's d: 65 % to 90 % of the longest box extent, growing with the leaf (5 cm → 65 %,
+    ≥ 15 cm → 90 %)."""
+    f = 0.65 + 0.25 * float(np.clip((length - 0.05) / 0.10, 0.0, 1.0))
+    return f * length
+
+
+# ---- plans --------------------------------------------------------------------------------------
+@dataclass
+class PlanningContext:
+    """The planner's pieces at the inspection site (world frame), built once."""
+
+    scene: CollisionWorld  # the planner's collision world (not the simulator's)
+    planner: JointPlanner
+    ik: IKSolver
+    limits: JointLimits
+    T_world_base: np.ndarray
+    timing: TimingSettings | None = None
+    near: float = 0.01  # m off the blade where the straight approach ends, before contact
+    goal_tries: int = 6
+    stats: dict = field(default_factory=dict)
+
+    def shoulder(self) -> np.ndarray:
+        return self.scene.robot.fk(np.zeros(7), "link_2_r")[:3, 3]
+
+
+def _count(ctx: PlanningContext, key: str) -> None:
+    ctx.stats[key] = ctx.stats.get(key, 0) + 1
+
+
+def tool_blocked(ctx: PlanningContext, T_tcp: np.ndarray, allowed=frozenset()) -> list:
+    """What the ring alone touches at ``T_tcp`` (cheap: no IK)."""
+    return ctx.scene.tool_collisions(T_tcp, allowed)
+
+
+def reach_placement(ctx: PlanningContext, leaf_world: LeafModel, placement: ToolPlacement,
+                    q_start, touch: frozenset):
+    """(path to the near pose: joint waypoints + straight tool line, T_near, T_contact) for one
+    placement, or a typed PlanningError saying why not.  The transit ends backed off along the
+    handle (out of the canopy) and slides in along it, parallel to the blade, when it can."""
+    toward = leaf_world.centre - ctx.shoulder()
+    toward[2] = 0.0
+    T_c = contact_pose(leaf_world, placement, toward)
+    T_near = offset_pose(T_c, placement.side, ctx.near)
+    T_std = offset_pose(T_c, placement.side, max(placement.standoff, ctx.near))
+    for T in (T_std, T_near, T_c):
+        hits = tool_blocked(ctx, T, touch)
+        if hits:
+            _count(ctx, "tool_blocked")
+            _count(ctx, f"blocked_by_{hits[0].obstacle.split('#')[0]}")
+            raise GoalInCollisionError(f"the ring would touch {hits[0].obstacle} ("
+                                       f"{placement.side}, offset {placement.offset:.3f} m)")
+    step = ctx.planner.settings.step
+    q_std = goal_configuration(ctx.scene, ctx.ik, T_std, q_start, touch, ctx.goal_tries)
+    line_in = None
+    for back in (0.08, 0.05):
+        T_pre = T_std.copy()
+        T_pre[:3, 3] -= back * T_std[:3, 0]
+        if tool_blocked(ctx, T_pre):
+            continue
+        try:
+            q_pre = ctx.ik.solve(T_pre, q_std, restarts=4,
+                                 accept=lambda q: ctx.scene.is_valid(q)).q
+            line_in = cartesian_path(ctx.scene, ctx.ik, q_pre, T_std, allowed=touch,
+                                     check_step=step)
+            break
+        except PlanningError:
+            continue
+    if line_in is None and not ctx.scene.is_valid(q_std):
+        raise GoalInCollisionError("the stand-off pose touches the target leaf and no straight "
+                                   "line slides in to it")
+    q_goal = line_in[0] if line_in is not None else q_std
+    joint = ctx.planner.plan(q_start, q_goal)
+    if placement.standoff > ctx.near + 1e-4:
+        q_from = line_in[-1] if line_in is not None else q_std
+        near = cartesian_path(ctx.scene, ctx.ik, q_from, T_near, allowed=touch, check_step=step)
+        line = near if line_in is None else np.vstack([line_in, near[1:]])
+    else:
+        line = line_in
+    return joint, line, T_near, T_c
+
+
+def press_path(ctx: PlanningContext, q_near, T_c, manip: Manipulation, leaf_world: LeafModel,
+               offset: float, touch: frozenset) -> np.ndarray:
+    """Joint waypoints: near → contact → the manipulation's poses, touching the target only."""
+    parts = [cartesian_path(ctx.scene, ctx.ik, q_near, T_c, allowed=touch,
+                            check_step=ctx.planner.settings.step)]
+    for T in manip.poses(leaf_world, T_c, offset):
+        parts.append(cartesian_path(ctx.scene, ctx.ik, parts[-1][-1], T, allowed=touch,
+                                    check_step=ctx.planner.settings.step)[1:])
+    return np.vstack(parts)
+
+
+def build_plan(ctx: PlanningContext, leaf_world: LeafModel, joint, line, press: np.ndarray,
+               touch: frozenset, manip: Manipulation, q_park, meta: dict) -> Plan:
+    """Transit → approach → lift/push → release → retreat → park, every segment timed and its
+    timed trajectory re-checked under its own contact rule.  The way back is the way in
+    reversed (already checked); park is planned if it differs from the start."""
+    way_in = joint.waypoints
+    release = press[::-1].copy()
+    retreat = None if line is None else line[::-1].copy()
+    back = way_in[::-1].copy()
+    if not np.allclose(back[-1], q_park, atol=1e-6):
+        back = ctx.planner.plan(back[0], q_park).waypoints
+    press_name, release_name = ("lift", "lower") if manip.kind == "lift" else ("push", "release")
+    pieces = [("transit", "joint", frozenset(), way_in)]
+    if line is not None:  # sliding in under/over the blade may brush the target leaf
+        pieces.append(("approach", "cartesian", touch, line))
+    pieces += [(press_name, "cartesian", touch, press),
+               (release_name, "cartesian", touch, release)]
+    if retreat is not None:
+        pieces.append(("retreat", "cartesian", touch, retreat))
+    pieces.append(("park", "joint", frozenset(), back))
+    pts = ctx.scene.plant_points()
+    segs = []
+    for name, kind, allowed, path in pieces:
+        if len(path) < 2 or np.allclose(path[0], path[-1], atol=1e-9) and len(path) == 2:
+            continue
+        traj = timed_and_checked(ctx.scene, path, ctx.limits, allowed, pts, ctx.timing,
+                                 ctx.planner.settings.step)
+        segs.append(PlanSegment(name, kind, allowed, path, traj,
+                                checks={"collision_free_step_m": ctx.planner.settings.step,
+                                        "limits": True}))
+    return Plan(ctx.scene.robot.joint_names, segs, ctx.limits, world_digest(ctx.scene),
+                checks={"planner": joint.planner, "planning_time_s": joint.planning_time},
+                meta=meta)
+
+
+def target_contacts(world: CollisionWorld, leaf: LeafModel) -> frozenset:
+    """(tool link, obstacle) pairs the ring may touch at the target: its blade and petiole."""
+    names = {f"leaf-{leaf.leaf_id}"}
+    if leaf.petiole is not None:
+        stem = f"stem-{leaf.petiole}"
+        names |= {o.name for o in world.obstacles
+                  if o.name == stem or o.name.startswith(stem + "#")}
+    return frozenset((link, n) for link in world.robot.tool_links for n in names)
+
+
+def plan_primitives(ctx: PlanningContext, leaf_world: LeafModel, placements, manip: Manipulation,
+                    q_start, q_park, *, meta: dict | None = None,
+                    max_placements: int | None = None) -> tuple[Plan, ToolPlacement]:
+    """The first placement (in the given order) from which the whole sequence plans.
+
+    Raises the most telling PlanningError when none does (no free goal, no path, a straight
+    line blocked)."""
+    touch = target_contacts(ctx.scene, leaf_world)
+    errors: list[PlanningError] = []
+    tried = 0
+    for pl in placements:
+        if max_placements is not None and tried >= max_placements:
+            break
+        try:
+            joint, line, T_near, T_c = reach_placement(ctx, leaf_world, pl, q_start, touch)
+        except GoalInCollisionError as e:
+            errors.append(e)
+            continue
+        except (UnreachableError, NoPathError, CartesianPathError, PlanningError) as e:
+            tried += 1
+            errors.append(e)
+            continue
+        tried += 1
+        q_near = (line[-1] if line is not None else joint.waypoints[-1])
+        try:
+            press = press_path(ctx, q_near, T_c, manip, leaf_world, pl.offset, touch)
+            m = dict(meta or {}, leaf_id=int(leaf_world.leaf_id), side=pl.side,
+                     placement=pl.to_json(), manipulation=manip.to_json())
+            return build_plan(ctx, leaf_world, joint, line, press, touch, manip, q_park, m), pl
+        except PlanningError as e:
+            _count(ctx, "press_failed")
+            errors.append(e)
+    if not errors:
+        raise GoalInCollisionError("no tool placement to try")
+    for kind in (CartesianPathError, NoPathError, UnreachableError, GoalInCollisionError,
+                 PlanningError):
+        first = next((e for e in errors if type(e) is kind), None)
+        if first is not None:
+            raise type(first)(f"{len(errors)} placement(s) failed; e.g. {first}")
+    raise errors[0]

@@ -1,0 +1,123 @@
+import json
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+from test_inspection_fixtures import (
+    INTR,
+    Motion,
+    facing_coverage,
+    registration_at_site,
+    tiny_twin,
+)
+
+from drivers.interfaces import Contact, ContactDetected, SafetyViolation
+from plans.inspection_loop import InspectionStateError, LeafInspection
+from plans.inspection_policy import InspectionContext, PolicySettings
+
+
+@dataclass
+class Measured:
+    coverage: float
+    notes: tuple = ()
+
+
+class FakeDevices:
+    """Turntable, arm, camera that record what they are told; the plate refuses to turn
+    unless the arm is parked, the arm refuses a trajectory not starting where it stands."""
+
+    def __init__(self, q_park, contact_on=None):
+        self.q = np.array(q_park, float)
+        self.q_park = np.array(q_park, float)
+        self.log: list = []
+        self.contact_on = contact_on  # segment length to fail on (the lift's)
+
+    def __call__(self, device, method, *args, **kwargs):
+        self.log.append((device, method))
+        if (device, method) == ("turntable", "rotate_to"):
+            if np.max(np.abs(self.q - self.q_park)) > 1e-6:
+                raise SafetyViolation("turntable", "arm not parked")
+            return float(args[0]) + 1e-4
+        if (device, method) == ("arm", "joint_positions"):
+            return self.q.copy()
+        if (device, method) == ("arm", "execute"):
+            traj = args[0]
+            if np.max(np.abs(traj.positions[0] - self.q)) > 1e-3:
+                raise SafetyViolation("arm", "trajectory does not start at the arm")
+            if self.contact_on is not None and len(traj.times) == self.contact_on:
+                k = len(traj.positions) // 2
+                self.q = traj.positions[k].copy()
+                self.contact_on = None
+                raise ContactDetected("arm", "contact at step k",
+                                      [Contact("ring", "leaf-9", 0.001)])
+            self.q = traj.positions[-1].copy()
+            self.log[-1] += (tuple(kwargs.get("allowed_contacts", ())),)
+            return None
+        if (device, method) == ("camera", "capture"):
+            @dataclass
+            class F:
+                image: np.ndarray
+            return F(np.zeros((INTR.height, INTR.width, 3), np.uint8))
+        raise AssertionError(f"unexpected call {device}.{method}")
+
+
+@pytest.fixture()
+def ctx_factory(station_cfg, site, robot, limits, home):
+    def make(measures):
+        reg, T_base_cam = registration_at_site(station_cfg, site)
+        it = iter(measures)
+        st = PolicySettings(n_angles=3, betas_deg=(20.0, 40.0), phi_factors=(1.0,),
+                            max_placements=4, time_budget_s=60.0)
+        return InspectionContext(tiny_twin(), reg, T_base_cam, INTR, site, robot, limits, home,
+                                 settings=st, predict=facing_coverage, motion=Motion,
+                                 measure=lambda img, pred, **k: Measured(next(it)))
+    return make
+
+
+@pytest.mark.slow
+def test_closed_loop_retries_below_threshold_and_parks_between(ctx_factory, home):
+    ctx = ctx_factory([0.2, 0.9])
+    li = LeafInspection(ctx, 4, "auto", threshold=0.75, attempts=3)
+    dev = FakeDevices(home)
+    with pytest.raises(InspectionStateError):
+        li.position(dev, "arm")  # before choose/align
+    out = li.run(dev, "turntable", "arm", "camera")
+    assert out["outcome"] == "observed" and len(out["history"]) == 2
+    assert [h["measured_coverage"] for h in out["history"]] == [0.2, 0.9]
+    p1, p2 = (h["params"] for h in out["history"])
+    assert p1 != p2  # the retry changed π
+    np.testing.assert_allclose(dev.q, home, atol=1e-9)  # parked at the end
+    executes = [e for e in dev.log if e[1] == "execute"]
+    # only segments touching the target were allowed to, and only the target's name
+    assert {e[2] for e in executes} <= {(), ("leaf-4",)}
+    assert sum(e[1] == "rotate_to" for e in dev.log) == 2
+    # resumable: the state goes through JSON and back, plan and all
+    back = LeafInspection.from_json(ctx, json.loads(json.dumps(out, default=float)))
+    assert back.outcome == "observed" and len(back.history) == 2
+    np.testing.assert_allclose(back.choice.plan.segments[0].trajectory.positions,
+                               li.choice.plan.segments[0].trajectory.positions)
+
+
+def test_unexpected_contact_backs_out_to_park_and_reports(ctx_factory, home):
+    ctx = ctx_factory([0.9])
+    li = LeafInspection(ctx, 4, "auto")
+    li.choose()
+    lift = next(s for s in li.choice.plan.segments if s.name == "lift")
+    dev = FakeDevices(home, contact_on=len(lift.trajectory.times))
+    li.align(dev, "turntable", arm="arm")
+    li.position(dev, "arm")
+    with pytest.raises(ContactDetected):
+        li.manipulate(dev, "arm")
+    assert li.outcome == "stopped"
+    assert li.history[-1]["stopped"]["segment"] == "lift"
+    assert li.history[-1]["back_out"] == ["backed out to the start pose"]
+    np.testing.assert_allclose(dev.q, home, atol=1e-6)
+
+
+def test_one_attempt_means_no_retry(ctx_factory, home):
+    ctx = ctx_factory([0.1])
+    li = LeafInspection(ctx, 4, "auto", attempts=1)
+    out = li.run(FakeDevices(home), "turntable", "arm", "camera")
+    assert out["outcome"] == "below_threshold" and len(out["history"]) == 1
+    with pytest.raises(ValueError):
+        LeafInspection(ctx, 4, threshold=0.0)

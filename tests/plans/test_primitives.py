@@ -1,0 +1,162 @@
+import numpy as np
+import pytest
+from test_inspection_fixtures import registration_at_site, tiny_twin
+
+from plans import primitives as P
+from plans.errors import GoalInCollisionError
+from plans.kinematics import IKSolver
+from plans.planner import JointPlanner, PlannerSettings
+from plans.plant_obstacles import LeafSurface, PlantObstacles, PotCylinder, StemTube
+
+
+def test_leaf_model_takes_the_petiole_start_as_hinge_and_q_in_the_blade():
+    lf = P.leaf_model(tiny_twin(), 4)
+    np.testing.assert_allclose(lf.hinge, [0, 0, 0.15])
+    np.testing.assert_allclose(lf.axis, [1, 0, 0], atol=1e-12)
+    np.testing.assert_allclose(lf.hinge_axis, [0, -1, 0], atol=1e-12)  # + lifts the tip
+    assert lf.length == pytest.approx(0.06)
+    assert lf.lever(0.0) == pytest.approx(0.07)
+    with pytest.raises(Exception, match="not a leaf"):
+        P.leaf_model(tiny_twin(), 2)
+
+
+def test_alignment_turns_q_onto_the_camera_axis(station_cfg, site):
+    reg, _ = registration_at_site(station_cfg, site, yaw=0.4)
+    lf = P.leaf_model(tiny_twin(), 4)
+    th = P.alignment_angle(reg, lf)
+    q_cam = reg.T_cam_plant(th)[:3, :3] @ lf.axis
+    # the paper's: along the camera z (tip away from the lens), nothing sideways in the image
+    assert q_cam[2] > 0.9 and abs(q_cam[0]) < 1e-9
+    th_t = P.alignment_angle(reg, lf, toward=True)
+    q_t = reg.T_cam_plant(th_t)[:3, :3] @ lf.axis
+    assert q_t[2] < -0.9 and abs(q_t[0]) < 1e-9
+    assert P.alignment_error(reg, lf, th_t) == pytest.approx(np.pi)
+    assert P.alignment_error(reg, lf, th) == pytest.approx(0.0, abs=1e-9)
+    assert P.alignment_error(reg, lf, th + 0.2) == pytest.approx(0.2, abs=1e-9)
+    angs = P.alignment_angles(reg, lf, np.radians(10), 5)
+    assert angs[0] == pytest.approx(th) and len(angs) == 5
+    assert max(P.alignment_error(reg, lf, a) for a in angs) == pytest.approx(np.radians(10))
+    # low leaf, camera above it: its underside is hidden; raise the leaf above the camera and
+    # it is the top
+    assert P.hidden_side(lf, reg.T_cam_plant(th_t)) == "underside"
+    high = P.leaf_model(tiny_twin(leaf_height=0.30), 4)
+    assert P.hidden_side(high, reg.T_cam_plant(th_t)) == "top"
+
+
+def test_arc_keeps_the_ring_on_the_same_blade_point_and_turns_it_by_phi():
+    lf = P.leaf_model(tiny_twin(), 4)
+    T_c = P.contact_pose(lf, P.ToolPlacement("below", offset=0.01), np.array([1.0, 0, 0]))
+    m = P.Manipulation("lift", d=0.04, phi=np.radians(20), path="arc")
+    poses = m.poses(lf, T_c, 0.01, n=5)
+    r0 = np.linalg.norm(T_c[:3, 3] - lf.hinge)
+    for T in poses:
+        assert np.linalg.norm(T[:3, 3] - lf.hinge) == pytest.approx(r0)
+    assert np.linalg.norm(poses[-1][:3, 3] - T_c[:3, 3]) == pytest.approx(0.04)
+    assert poses[-1][2, 3] > T_c[2, 3]  # a lift goes up
+    turn = np.degrees(np.arccos(np.clip(poses[-1][:3, 2] @ T_c[:3, 2], -1, 1)))
+    assert turn == pytest.approx(20.0)
+    beta = m.leaf_angle(lf, 0.01)
+    assert beta == pytest.approx(2 * np.arcsin(0.04 / (2 * 0.08)))
+
+
+def test_line_goes_straight_and_its_leaf_angle_is_the_hinge_angle():
+    lf = P.leaf_model(tiny_twin(), 4)
+    T_c = P.contact_pose(lf, P.ToolPlacement("above"), np.array([1.0, 0, 0]))
+    m = P.Manipulation("push", d=0.03, phi=0.3, path="line")
+    end = m.poses(lf, T_c, 0.0, n=3)[-1]
+    np.testing.assert_allclose(end[:3, 3] - T_c[:3, 3], [0, 0, -0.03], atol=1e-12)
+    assert m.leaf_angle(lf, 0.0) == pytest.approx(-np.arctan2(0.03, 0.07))
+    assert P.paper_distance(0.05) == pytest.approx(0.65 * 0.05)
+    assert P.paper_distance(0.2) == pytest.approx(0.9 * 0.2)
+    with pytest.raises(ValueError):
+        P.Manipulation("lift", d=0.0, phi=0.0)
+
+
+def test_contact_pose_is_parallel_to_the_leaf_and_tilt_turns_about_q():
+    lf = P.leaf_model(tiny_twin(), 4)
+    T = P.contact_pose(lf, P.ToolPlacement("below", offset=0.02, tilt=np.radians(10)),
+                       np.array([1.0, 0.2, 0]))
+    np.testing.assert_allclose(T[:3, 3], lf.centre + 0.02 * lf.axis)
+    assert np.degrees(np.arccos(T[:3, 2] @ lf.normal)) == pytest.approx(10.0)
+    assert abs(T[:3, 2] @ lf.axis) < 1e-12  # tilted about q_i, not along it
+    grid = P.placement_grid(lf, "below")
+    assert grid[0] == P.ToolPlacement("below", 0.0, 0.0, 0.0, 0.05)  # the paper's pose first
+    assert len({(g.offset, g.yaw, g.tilt, g.standoff) for g in grid}) == len(grid)
+
+
+def _ctx(robot, site, limits, world):
+    return P.PlanningContext(world, JointPlanner(world, PlannerSettings(time_limit=3.0)),
+                             IKSolver(robot, seed=0), limits, site.T_world_base)
+
+
+def _plant(leaf_pts, extra=()):
+    return PlantObstacles(leaves=[LeafSurface(1, points=leaf_pts), *extra],
+                          stems=[StemTube("stem", np.array([[0, 0, 0.1], [0, 0, 0.33]]), 0.005)],
+                          pot=PotCylinder(0.06, 0.10))
+
+
+def test_planned_lift_touches_only_the_target_and_returns_to_park(robot, site, limits, home,
+                                                                  world, make_leaf):
+    T_wp = site.T_world_turntable(0.0)
+    world.set_plant(_plant(make_leaf([0.07, 0.0, 0.25])), T_wp)
+    ctx = _ctx(robot, site, limits, world)
+    c = np.array([0.07, 0, 0.25])
+    lf = P.LeafModel(1, c, np.array([0, 0, 1.0]), np.array([1.0, 0, 0]),
+                     np.array([0.0, 0, 0.25]), 0.06, make_leaf(c)).transformed(T_wp)
+    m = P.Manipulation("lift", 0.03, np.radians(20))
+    plan, pl = P.plan_primitives(ctx, lf, P.placement_grid(lf, "below"), m, home, home,
+                                 max_placements=6)
+    names = [s.name for s in plan.segments]
+    assert names[0] == "transit" and names[-1] == "park" and "lift" in names
+    assert names.index("lift") + 1 == names.index("lower")
+    touch = frozenset({("ring_tool", "leaf-1")})
+    for s in plan.segments:
+        assert s.allowed_contacts in (frozenset(), touch)
+        assert s.allowed_contacts == frozenset() if s.kind == "joint" else True
+    np.testing.assert_allclose(plan.segments[-1].trajectory.positions[-1], home, atol=1e-9)
+    for a, b in zip(plan.segments, plan.segments[1:], strict=False):
+        np.testing.assert_allclose(a.trajectory.positions[-1], b.trajectory.positions[0],
+                                   atol=1e-6)
+    lift = next(s for s in plan.segments if s.name == "lift")
+    T_end = robot.fk(lift.trajectory.positions[-1])
+    T_c = P.contact_pose(lf, pl, lf.centre - ctx.shoulder() * [1, 1, 0])
+    want = m.poses(lf, T_c, pl.offset)[-1]
+    assert np.linalg.norm(T_end[:3, 3] - want[:3, 3]) < 2e-3
+    assert plan.meta["manipulation"]["d_m"] == pytest.approx(0.03)
+
+
+def test_a_leaf_boxed_in_by_neighbours_has_no_plan(robot, site, limits, home, world, make_leaf):
+    T_wp = site.T_world_turntable(0.0)
+    c = np.array([0.07, 0.0, 0.25])
+    others = [LeafSurface(2, points=make_leaf(c + [0, 0, 0.012], size=0.14)),
+              LeafSurface(3, points=make_leaf(c - [0, 0, 0.012], size=0.14))]
+    world.set_plant(_plant(make_leaf(c), others), T_wp)
+    ctx = _ctx(robot, site, limits, world)
+    lf = P.LeafModel(1, c, np.array([0, 0, 1.0]), np.array([1.0, 0, 0]), np.zeros(3), 0.06,
+                     make_leaf(c)).transformed(T_wp)
+    with pytest.raises(GoalInCollisionError, match="placement"):
+        P.plan_primitives(ctx, lf, P.placement_grid(lf, "below"),
+                          P.Manipulation("lift", 0.03, 0.2), home, home)
+
+
+def test_hinge_hypotheses_follow_the_petiole_chain_to_the_stem():
+    from dataclasses import replace
+
+    from reconstruction.twin.model import Component, Polyline
+
+    tw = tiny_twin()
+    pet = tw.component(3)
+    lower = np.array([[0, 0, 0.12], pet.polyline.points[0]])
+    low = Component(5, "side_stem", lower.mean(0), np.array([0, 0, 1.0]), lower, 2,
+                    base=lower[0], polyline=Polyline(lower, np.array([0.002, 0.002])), parent=2)
+    comps = [replace(c, parent=5) if c.id == 3 else c for c in tw.components] + [low]
+    lf = P.leaf_model(replace(tw, components=comps), 4)
+    # farthest from the blade first: the chain's start on the stem, where the petiole
+    # starts, the blade base
+    np.testing.assert_allclose(lf.hinges[0], [0, 0, 0.12])
+    np.testing.assert_allclose(lf.hinges[1], [0, 0, 0.15])
+    np.testing.assert_allclose(lf.hinges[2], lf.centre - [0.03, 0, 0])
+    assert lf.petiole == 3
+    np.testing.assert_allclose(lf.hinge, [0, 0, 0.12])
+    np.testing.assert_allclose(lf.with_hinge(1).hinge, [0, 0, 0.15])
+    np.testing.assert_allclose(lf.with_hinge(1).transformed(np.eye(4)).hinges[1], [0, 0, 0.15])
