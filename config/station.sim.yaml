@@ -68,6 +68,13 @@ inspection:
     driver: sim
     geometry: robots/ring_tool.yaml
 
+# Whoever carries the pot from the scan turntable to the inspection turntable and clamps the
+# hand-eye board on the flange (driver: console on a real station: prompts and confirmations).
+operator:
+  name: operator
+  driver: sim
+  calibration_board: robots/calibration_board.yaml
+
 sim:
   plant: pepper-1
   seed: 0

@@ -338,3 +338,31 @@ class InspectionTool(Device):
 
     @abc.abstractmethod
     def contacts(self) -> tuple[Contact, ...]: ...
+
+
+class OperatorHandoff(Device):
+    """The station's jobs a person does: carry the pot between the scan and the inspection
+    turntable, clamp the hand-eye board on the flange and take it off again.
+
+    A real station asks the operator at a console and waits for the confirmation; the
+    simulated one changes its world.  Each command returns once the job is done (confirmed) or
+    raises a typed error; motion interlocks apply (the arm parked, the plates still), because
+    somebody's hands are in the cell.
+    """
+
+    SITES = ("scan", "inspection")
+
+    @abc.abstractmethod
+    def place_plant(self, site: str, timeout: float = 600.0) -> bool:
+        """Have the pot stand on ``site``'s turntable; True if it had to be carried there.
+
+        A pot already standing there is left untouched: a registration depends on it.
+        """
+
+    @abc.abstractmethod
+    def mount_board(self, timeout: float = 600.0) -> None:
+        """Clamp the hand-eye calibration board on the flange (the arm parked)."""
+
+    @abc.abstractmethod
+    def remove_board(self, timeout: float = 600.0) -> None:
+        """Take the board off the flange again (before any leaf is touched)."""

@@ -15,7 +15,7 @@ from sim.clock import SimClock
 from sim.faults import FaultPlan
 from sim.plants.generator import build_plant
 from sim.render.scene import SensorNoise
-from sim.twins import SimCamera, SimStereoCamera, SimTurntable
+from sim.twins import SimCamera, SimOperator, SimStereoCamera, SimTurntable
 from sim.world import SimConfigError, SimWorld, inspection_site, rot_z, scan_site, translation
 
 
@@ -103,6 +103,7 @@ class SimStation:
     faults: FaultPlan
     arm: Device | None = None
     tool: Device | None = None
+    operator: SimOperator | None = None
     extra: dict = field(default_factory=dict)
 
     def devices(self) -> dict[str, Device]:
@@ -113,7 +114,7 @@ class SimStation:
         }
         for s in self.stereo_cameras:
             devs[s.name] = s
-        for d in (self.arm, self.tool):
+        for d in (self.arm, self.tool, self.operator):
             if d is not None:
                 devs[d.name] = d
         return devs
@@ -243,4 +244,24 @@ def build_sim_station(
         from sim.robot_site import attach_arm  # the arm and its contact world
 
         attach_arm(station, insp)
+    op = cfg.get("operator")
+    if op:
+        station.operator = _operator(op, station, seed, next(streams))
     return station
+
+
+def _operator(cfg: dict, station: SimStation, seed: int, rng) -> SimOperator:
+    """The simulated operator; it can clamp the board the station file names on the arm."""
+    board_file = cfg.get("calibration_board")
+    mount = None
+    if board_file and station.arm is not None:
+        def mount():
+            from drivers.config_files import config_path
+            from plans.hand_eye_board import load_calibration_board
+            from sim.arm_marker import mount_calibration_board
+
+            return mount_calibration_board(
+                station, load_calibration_board(config_path(board_file)), seed=seed)
+
+    return SimOperator(str(_get(cfg, "name", "operator", str)), station.world,
+                       mount_board=mount, rng=rng, faults=station.faults)

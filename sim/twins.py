@@ -12,9 +12,11 @@ import numpy as np
 from drivers.interfaces import (
     Camera,
     CameraIntrinsics,
+    DeviceFault,
     DeviceState,
     DeviceTimeout,
     Frame,
+    OperatorHandoff,
     SafetyViolation,
     StereoCamera,
     Turntable,
@@ -22,7 +24,7 @@ from drivers.interfaces import (
 )
 from sim.faults import FaultPlan
 from sim.render.camera import PinholeCamera
-from sim.world import SimConfigError, SimWorld
+from sim.world import SimConfigError, SimWorld, rot_z
 
 TWO_PI = 2.0 * np.pi
 
@@ -260,3 +262,70 @@ class SimStereoCamera(_SimLifecycle, StereoCamera):
         t = self.left.world.clock.advance(self.left.exposure + self.left.readout_time)
         lf.timestamp = rf.timestamp = t
         return lf, rf
+
+
+class SimOperator(_SimLifecycle, OperatorHandoff):
+    """The operator of the simulated station: carries the pot, clamps the hand-eye board.
+
+    On the inspection plate the pot lands where a person would put it: off centre by up to
+    ``offset_max`` and at any yaw, drawn from (device seed, site) — the same spot every time,
+    so a station process restarted after a kill finds the pot where registration saw it.
+    The pot goes back to the scan plate at its first placement there.
+    """
+
+    job_time_s = 30.0  # simulated time a person takes for one job
+
+    def __init__(self, name: str, world: SimWorld, *, mount_board=None,
+                 offset_max: float = 0.01, rng: np.random.Generator | None = None,
+                 faults: FaultPlan | None = None):
+        super().__init__(name)
+        self.world = world
+        self._mount = mount_board  # () -> a mount with .unmount(); None: this station has none
+        self._board = None
+        self.offset_max = float(offset_max)
+        self._seed = int((rng or np.random.default_rng(0)).integers(2**62))
+        self._placements = {world.plant_site: world.T_turntable_plant.copy()}
+        self.faults = faults or FaultPlan()
+
+    def placement(self, site: str) -> np.ndarray:
+        """T_turntable_plant where this operator puts the pot on ``site``'s plate."""
+        if site not in self._placements:
+            rng = np.random.default_rng((self._seed, self.SITES.index(site)))
+            r = self.offset_max * np.sqrt(rng.uniform())
+            a = rng.uniform(0.0, TWO_PI)
+            T = rot_z(rng.uniform(-np.pi, np.pi))
+            T[:2, 3] = r * np.cos(a), r * np.sin(a)
+            self._placements[site] = T
+        return self._placements[site]
+
+    def _job(self, job: str, timeout: float) -> None:
+        self._require_connected()
+        self._check_interlocks(job)
+        self.faults.check(self.name, job, timeout)
+        if self.job_time_s > timeout:
+            raise DeviceTimeout(self.name, f"{job}: takes {self.job_time_s:.0f} s > timeout "
+                                           f"{timeout:.1f} s")
+        self.world.clock.advance(self.job_time_s)
+
+    def place_plant(self, site: str, timeout: float = 600.0) -> bool:
+        if site not in self.SITES or site not in self.world.sites:
+            raise ValueError(f"{self.name}: no site {site!r}; sites are {', '.join(self.SITES)}")
+        if self.world.plant_site == site:
+            self._require_connected()
+            return False
+        self._job("place_plant", timeout)
+        self.world.move_plant(site, self.placement(site))
+        return True
+
+    def mount_board(self, timeout: float = 600.0) -> None:
+        if self._mount is None:
+            raise DeviceFault(self.name, "mount_board: this station has no calibration board")
+        self._job("mount_board", timeout)
+        if self._board is None:
+            self._board = self._mount()
+
+    def remove_board(self, timeout: float = 600.0) -> None:
+        self._job("remove_board", timeout)
+        if self._board is not None:
+            self._board.unmount()
+            self._board = None

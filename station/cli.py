@@ -26,7 +26,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (ConfigError, ValueError, FileNotFoundError, DeviceError) as e:
+    except (ConfigError, ValueError, FileNotFoundError, FileExistsError, DeviceError) as e:
         print(f"botanybot: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

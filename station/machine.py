@@ -25,7 +25,8 @@ STAGES: dict[str, list[str]] = {
     "scanning": ["rotating", "capturing"],
     "reconstructing": [],
     "modeling": [],
-    "registering": [],
+    # the operator carries the pot over; the camera in the robot base; the plant on the plate
+    "registering": ["transferring", "hand_eye", "locating"],
     "inspecting": ["selecting", "aligning", "positioning", "manipulating", "capturing",
                    "verifying", "retracting"],
     "annotating": [],
@@ -38,12 +39,18 @@ OPERATOR_EVENTS = ("start", "pause", "resume", "abort", "e_stop", "skip_leaf", "
 # The inspection leaf loop: (trigger, from step, to step).
 LEAF_LOOP = [
     ("selected", "selecting", "aligning"),
+    # a leaf taken up after a kill: its last capture is on disk but was not verified yet
+    ("recheck", "selecting", "verifying"),
+    # no plan reaches it (skipped with the reason), or its attempts are all on disk already
+    ("concluded", "selecting", "retracting"),
     ("aligned", "aligning", "positioning"),
     ("positioned", "positioning", "manipulating"),
     ("manipulated", "manipulating", "capturing"),
     ("captured", "capturing", "verifying"),
     ("verified", "verifying", "retracting"),
-    ("reattempt", "verifying", "positioning"),  # coverage short and attempts left
+    # coverage short and attempts left: let go of the leaf, park, align again for the new π
+    ("reattempt", "verifying", "retracting"),
+    ("realign", "retracting", "aligning"),
     ("retracted", "retracting", "selecting"),
 ]
 SEP = "."
@@ -133,13 +140,17 @@ def build_machine(model, *, timeouts: dict[str, float] | None = None, on_timeout
     m.add_transition("finished", "reconstructing", "modeling")
     m.add_transition("finished", "modeling", "registering", conditions=["inspect_enabled"])
     m.add_transition("finished", "modeling", "annotating", unless=["inspect_enabled"])
-    m.add_transition("finished", "registering", "inspecting")
+    m.add_transition("transferred", "registering.transferring", "registering.hand_eye")
+    m.add_transition("calibrated", "registering.hand_eye", "registering.locating")
+    m.add_transition("finished", "registering.locating", "inspecting")
     m.add_transition("finished", "inspecting.selecting", "annotating")  # no leaf left
     m.add_transition("finished", "annotating", "done")
 
     for trig, a, b in LEAF_LOOP:
         m.add_transition(trig, f"inspecting.{a}", f"inspecting.{b}")
     m.add_transition("skip_leaf", "inspecting", "inspecting.retracting")
+    # unexpected contact (or a leaf that cannot go on): the leaf ends, the arm retracts
+    m.add_transition("abandon", "inspecting", "inspecting.retracting")
 
     # faults, pause, resume, retry, abort, e-stop
     m.add_transition("fail", STAGE_ORDER, "fault")

@@ -26,8 +26,8 @@ from station.machine import STAGE_ORDER, STAGES, TERMINAL, build_machine
 from station.recipe import check_against_station, dump_recipe, load_recipe
 from station.run_devices import DeviceBus
 from station.stages import STEPS
-from station.stages_pipeline import StageNotBuilt
-from station.station_file import eye_names, load_station_file, open_station
+from station.stages_pipeline import STATION_HAND_EYE, StageNotBuilt
+from station.station_file import eye_names, hand_eye_file, load_station_file, open_station
 
 RECIPE_FILE = "recipe.yaml"
 # states that only compute (no device moves): an abort need not wait for their step to end
@@ -73,7 +73,11 @@ class Run:
         self.current_stop = None
         self.leaf = None
         self.leaf_status = None
+        self.leaf_reason = None
         self.leaf_attempt = 0
+        self.inspection = None  # the current leaf's LeafInspection
+        self.inspection_ctx = None  # built once per session, after registering
+        self.plant_site = None  # where this session had the operator put the pot
         self.summary: dict = {}
         self.attempts: dict[str, int] = {}
         self.fault_info: dict | None = None
@@ -285,6 +289,13 @@ class Run:
                 return
         if self.state != st:
             return
+        if self.bus is not None and self.bus.estopped.is_set():
+            # an e-stop pressed in another thread (its commands are refused now): its own
+            # transition decides the state, not the refusal this step met
+            t_end = time.monotonic() + 5.0
+            while self.state == st and time.monotonic() < t_end:
+                time.sleep(0.01)
+            return
         if "error" in result:
             e = result["error"]
             if isinstance(e, DeviceError):
@@ -349,11 +360,31 @@ def create_run(recipe_arg, station_file: Path | None, out: Path | None) -> Path:
                        f"`botanybot resume {run_dir}` or give another --out")
     if run_dir.exists() and any(run_dir.iterdir()):
         raise RunError(f"{run_dir} exists and is not empty; give a new --out directory")
+    given_hand_eye = _station_hand_eye(station)
     run_dir.mkdir(parents=True, exist_ok=True)
     fsync_write(run_dir / RECIPE_FILE, dump_recipe(recipe).encode())
     if station_file is not None:
         fsync_write(run_dir / "station.yaml", Path(station_file).read_bytes())
+    if given_hand_eye is not None:  # kept with the run: resolved once, as the station file said
+        fsync_write(run_dir / STATION_HAND_EYE, given_hand_eye)
     return run_dir
+
+
+def _station_hand_eye(station) -> bytes | None:
+    """The hand-eye file the station file names, checked now (nothing starts on a bad one)."""
+    path = hand_eye_file(None, station)
+    if path is None:
+        return None
+    from plans.hand_eye import HandEyeError, read_T_base_cam
+
+    line = station.line_of(("inspection", "camera", "hand_eye"))
+    try:
+        read_T_base_cam(path)
+    except (FileNotFoundError, HandEyeError) as e:
+        raise RunError(f"{station.path}:{line}: inspection.camera.hand_eye: {e} (calibrate "
+                       f"with `botanybot calibrate hand-eye --station {station.path} --out "
+                       f"{path}`, or remove the field to calibrate in every run)") from None
+    return path.read_bytes()
 
 
 def open_run(run_dir: Path, **kw) -> Run:

@@ -45,10 +45,16 @@ def print_summary(run, outcome: str, stream=None) -> None:
           f"({run.bus.commands if run.bus else 0} device commands)", file=out)
     if outcome == "done":
         cov = s.get("coverage_mean")
+        pred = s.get("predicted_coverage_mean")
         print(f"  leaves found {s.get('leaves_found', '?')}, measured "
-              f"{s.get('leaves_measured', '?')}, inspected {s.get('leaves_inspected', '?')}, "
-              f"coverage {'—' if cov is None else f'{cov:.2f}'}", file=out)
+              f"{s.get('leaves_measured', '?')}, inspected {s.get('leaves_inspected', '?')} "
+              f"(short {s.get('leaves_short', 0)}, skipped {s.get('leaves_skipped', 0)}, "
+              f"contact {s.get('leaves_contact', 0)}), coverage "
+              f"{'—' if cov is None else f'{cov:.2f}'} achieved / "
+              f"{'—' if pred is None else f'{pred:.2f}'} predicted", file=out)
         print(f"  twin:   {run.run_dir / 'twin' / 'twin.json'}", file=out)
+        if s.get("annotated_twin"):
+            print(f"  annotated twin: {s['annotated_twin']}", file=out)
         print(f"  report: {run.run_dir / 'report' / 'summary.json'}", file=out)
     elif run.fault_info:
         f = run.fault_info

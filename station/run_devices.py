@@ -29,6 +29,7 @@ class DeviceBus:
         self.estopped = threading.Event()
         self.deadline: float | None = None  # monotonic time the current state must end by
         self.state = "idle"  # for the journal: which state issued a command
+        self.leaf = None  # … and for which leaf (inspecting)
         self.commands = 0
         self._park_q = None if park_q is None else np.asarray(park_q, dtype=np.float64)
         self._install_interlocks()
@@ -38,6 +39,9 @@ class DeviceBus:
         """The inspection turntable turns only with the tool parked; the arm moves only with
         the turntable still.  They live in the drivers, so no caller can bypass them."""
         tt, arm = self.devices.inspection_turntable, self.devices.arm
+        op = getattr(self.devices, "operator", None)
+        if op is not None:  # hands in the cell: nothing may move meanwhile
+            op.add_interlock(self.plates_moving)
         if arm is None:
             return
         if self._park_q is None:
@@ -48,6 +52,13 @@ class DeviceBus:
                                 q=self._park_q)
         tt.add_interlock(self.tool_not_parked)
         arm.add_interlock(self.turntable_moving)
+        if op is not None:
+            op.add_interlock(self.tool_not_parked)
+
+    @property
+    def park_q(self) -> np.ndarray | None:
+        """The arm's safe pose (URDF order, rad): the station file's, or the pose at connect."""
+        return None if self._park_q is None else self._park_q.copy()
 
     def tool_not_parked(self) -> str | None:
         arm = self.devices.arm
@@ -57,6 +68,12 @@ class DeviceBus:
         if np.max(dq) > SAFE_POSE_TOL_RAD:
             return (f"the tool is not at its safe pose (joint {int(np.argmax(dq)) + 1} is "
                     f"{np.rad2deg(np.max(dq)):.1f}° from park)")
+        return None
+
+    def plates_moving(self) -> str | None:
+        for tt in (self.devices.scan_turntable, self.devices.inspection_turntable):
+            if tt.status().moving:
+                return f"{tt.name} is moving"
         return None
 
     def turntable_moving(self) -> str | None:
@@ -94,9 +111,12 @@ class DeviceBus:
         if self.estopped.is_set():
             raise SafetyViolation(name, f"{command} refused: the station is e-stopped")
         self.commands += 1
+        meta = dict(meta or {})
+        if self.leaf is not None and self.state.startswith("inspecting"):
+            meta.setdefault("leaf", str(self.leaf))
         self.journal.append("command", state=self.state, device=name, command=command,
                             args=[_short(a) for a in args],
-                            kwargs={k: _short(v) for k, v in kwargs.items()}, **(meta or {}))
+                            kwargs={k: _short(v) for k, v in kwargs.items()}, **meta)
         t0 = time.monotonic()
         try:
             result = getattr(device, command)(*args, **kwargs)

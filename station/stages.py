@@ -9,21 +9,16 @@ never captures a finished view again.  Pipeline stages built by other issues are
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
+from station import stages_inspect
 from station import stages_pipeline as pipeline
 from station.scan import capture_stop, captured, pending_stops, read_index, stop_angle
-from station.stages_pipeline import StageNotBuilt
 
 CALIBRATION_VIEWS = "calibration-pass"  # the views; calibration/ holds the solution
 SCAN_VIEWS = "scan"
-
-
-class StepError(RuntimeError):
-    """A step cannot go on for a reason that is not a device's (bad input, missing file)."""
 
 
 # ---- turn and capture: the calibration pass and the scan --------------------------------
@@ -96,79 +91,6 @@ def model(run) -> str:
     return "finished"
 
 
-def register(run) -> str:
-    # reconstruction.registration.register_at_inspection exists (issue 7, part 1), but it needs
-    # the inspection camera's pose in the robot base (a hand-eye result) that no station file
-    # or run step provides yet; until one does, this stage is not part of a run
-    raise StageNotBuilt("registering", 7, "registering the twin in the robot's frame: the run "
-                                          "has no hand-eye T_base_cam to register with yet")
-
-
-# ---- the inspection leaf loop ---------------------------------------------------------------
-
-
-def select_leaf(run) -> str:
-    """The next leaf the recipe asks for that is not inspected (or skipped) yet."""
-    leaves = pipeline.leaves_to_inspect(run)
-    done = set(run.history.leaves_done)
-    todo = [leaf for leaf in leaves if str(leaf) not in done]
-    if not todo:
-        run.stage_done("inspecting", leaves=len(leaves))
-        return "finished"
-    run.leaf = todo[0]
-    run.leaf_attempt = 1
-    run.progress("inspecting", leaf=run.leaf, leaves=len(leaves),
-                 done=len(leaves) - len(todo))
-    return "selected"
-
-
-def leaf_step(step: str):
-    def run_step(run) -> str:
-        raise StageNotBuilt(f"inspecting.{step}", 7, "the inspection primitives")
-
-    run_step.__name__ = f"leaf_{step}"
-    return run_step
-
-
-def verify(run) -> str:
-    """Enough of the leaf seen?  Else manipulate again while the recipe allows (the retry loop).
-
-    Reads ``inspection/<leaf>/coverage.json`` (``{"coverage": C}``, C in [0, 1]), which the
-    capturing step writes from the view it took.
-    """
-    cov_file = run.run_dir / "inspection" / str(run.leaf) / "coverage.json"
-    if not cov_file.exists():
-        raise StepError(f"{cov_file}: the capture of leaf {run.leaf} left no coverage")
-    coverage = float(json.loads(cov_file.read_text())["coverage"])
-    threshold = run.recipe["coverage_threshold"]
-    attempts = run.recipe["retries"]["leaf_attempts"]
-    run.journal.append("leaf_check", leaf=str(run.leaf), attempt=run.leaf_attempt,
-                       coverage=coverage, threshold=threshold)
-    if coverage >= threshold:
-        run.leaf_status = "inspected"
-        return "verified"
-    if run.leaf_attempt < attempts:
-        run.leaf_attempt += 1
-        return "reattempt"
-    run.leaf_status = "short"  # coverage below the threshold after every attempt
-    return "verified"
-
-
-def retract(run) -> str:
-    """After a leaf: record it (inspected, short, or skipped by the operator)."""
-    if run.leaf is not None:
-        run.leaf_finished(run.leaf, status=run.leaf_status or "skipped")
-    run.leaf, run.leaf_status = None, None
-    raise_if_arm_not_parked(run)
-    return "retracted"
-
-
-def raise_if_arm_not_parked(run) -> None:
-    reason = run.bus.tool_not_parked()
-    if reason:
-        raise StageNotBuilt("inspecting.retracting", 7, f"moving the arm back to park ({reason})")
-
-
 # ---- annotating ---------------------------------------------------------------------------
 
 
@@ -188,14 +110,7 @@ STEPS = {
     "scanning.capturing": lambda run: capture(run, "scanning"),
     "reconstructing": reconstruct,
     "modeling": model,
-    "registering": register,
-    "inspecting.selecting": select_leaf,
-    "inspecting.aligning": leaf_step("aligning"),
-    "inspecting.positioning": leaf_step("positioning"),
-    "inspecting.manipulating": leaf_step("manipulating"),
-    "inspecting.capturing": leaf_step("capturing"),
-    "inspecting.verifying": verify,
-    "inspecting.retracting": retract,
+    **stages_inspect.STEPS,
     "annotating": annotate,
 }
 

@@ -152,36 +152,174 @@ def leaves_to_inspect(run) -> list[int]:
 
 
 def annotate(run, twin_dir: Path, inspection: Path, report: Path) -> dict:
-    """Index what the run found by leaf id: shape, inspection views, coverage → report/."""
+    """Index what the run found by leaf id → report/: the annotated twin (twin.json with each
+    leaf's inspection: images, predicted and achieved coverage, π, outcome) and its schema,
+    a flat table (leaves.json) and the summary."""
+    from station.annotated_twin import annotate_twin, schema
+
     twin = _load_twin(run)
+    done = run.history.leaves_done
+    annotated = annotate_twin(run.run_dir, Path(twin_dir) / "twin.json", done,
+                              run.recipe["coverage_threshold"])
+    by_id = {c["id"]: c for c in annotated["components"]}
     rows = []
     for c in twin.leaves():
         row = {"id": c.id, "class": c.cls, "centre_m": [round(float(x), 5) for x in c.centre]}
         if c.shape is not None:
             row.update(length_m=c.shape.length, width_m=c.shape.width, area_m2=c.shape.area,
                        height_m=c.shape.height)
-        leaf_dir = Path(inspection) / str(c.id)
-        cov = leaf_dir / "coverage.json"
-        if cov.exists():
-            row["inspection"] = json.loads(cov.read_text())
-            row["images"] = sorted(str(p.relative_to(run.run_dir)) for p in leaf_dir.glob("*.png"))
-        status = run.history.leaves_done.get(str(c.id), {}).get("status")
-        if status:
-            row["inspection_status"] = status
+        insp = by_id[c.id]["inspection"]
+        row.update(outcome=insp["outcome"], reason=insp["reason"],
+                   predicted_coverage=insp["predicted_coverage"],
+                   achieved_coverage=insp["achieved_coverage"], attempts=len(insp["attempts"]),
+                   images=[p for a in insp["attempts"] for p in a["images"].values()])
         rows.append(row)
     measured = sum("length_m" in r for r in rows)
-    inspected = [r for r in rows if r.get("inspection_status") == "inspected"]
-    covs = [r["inspection"]["coverage"] for r in inspected if "coverage" in r.get("inspection", {})]
+    inspected = [r for r in rows if r["outcome"] == "inspected"]
+    tried = [r for r in rows if r["achieved_coverage"] is not None]
+
+    def mean(key, rs):
+        v = [r[key] for r in rs if r[key] is not None]
+        return (sum(v) / len(v)) if v else None
+
     summary = {
         "leaves_found": len(rows),
         "leaves_measured": measured,
         "leaves_inspected": len(inspected),
-        "coverage_mean": (sum(covs) / len(covs)) if covs else None,
+        "leaves_short": sum(r["outcome"] == "short" for r in rows),
+        "leaves_skipped": sum(r["outcome"] == "skipped" for r in rows),
+        "leaves_contact": sum(r["outcome"] == "contact" for r in rows),
+        "coverage_mean": mean("achieved_coverage", tried),
+        "predicted_coverage_mean": mean("predicted_coverage", tried),
         "twin": str(Path(twin_dir) / "twin.json"),
+        "annotated_twin": str(Path(report) / "annotated_twin.json"),
         "report": str(Path(report) / "summary.json"),
     }
     with staged_output(run, report, "annotating") as tmp:
         if tmp is not None:
+            fsync_write(tmp / "annotated_twin.json", json.dumps(annotated, indent=1).encode())
+            fsync_write(tmp / "annotated_twin.schema.json", json.dumps(schema(), indent=1)
+                        .encode())
             fsync_write(tmp / "leaves.json", json.dumps(rows, indent=1).encode())
             fsync_write(tmp / "summary.json", json.dumps(summary, indent=1).encode())
     return json.loads((Path(report) / "summary.json").read_text())
+
+
+# ---- registering and inspecting (issue 7) -----------------------------------------------------
+
+STATION_HAND_EYE = "station-hand-eye.json"  # the station file's hand-eye, copied at create_run
+
+
+def station_cfg(run) -> dict:
+    from station.station_file import load_station_file
+
+    return load_station_file(run.station_file).data
+
+
+def hand_eye(run, out: Path) -> None:
+    """hand-eye/hand_eye.json: T_base_cam, from the station file or calibrated now (which one
+    goes into the journal and the file's ``source``)."""
+    with staged_output(run, out, "registering") as tmp:
+        if tmp is None:
+            return
+        given = run.run_dir / STATION_HAND_EYE
+        if given.exists():
+            read = attach("plans.hand_eye", "read_T_base_cam", "registering.hand_eye", 7)
+            read(given)  # refuses a file that is not a rigid transform
+            doc = json.loads(given.read_text())
+            doc["source"] = "station file (inspection.camera.hand_eye)"
+            run.journal.append("note", text="hand-eye: T_base_cam from the station file "
+                                            "(inspection.camera.hand_eye); not calibrated in "
+                                            "this run")
+            fsync_write(tmp / "hand_eye.json", (json.dumps(doc, indent=2) + "\n").encode())
+            return
+        from station.hand_eye_setup import calibrate_hand_eye, write_result
+
+        run.journal.append("note", text="hand-eye: the station file names no "
+                                        "inspection.camera.hand_eye; calibrating it in this run")
+        he = calibrate_hand_eye(run.devices, station_cfg(run), call=run.bus.call,
+                                seed=run.recipe["seed"],
+                                note=lambda t: run.journal.append("note", text=t))
+        write_result(he, tmp / "hand_eye.json", source="calibrated in this run",
+                     station=str(run.station_file or "config/station.sim.yaml"))
+
+
+def register(run, hand_eye_file: Path, out: Path) -> None:
+    """registration/: the plant on the inspection plate, in the robot base (issue 7 part 1);
+    the inspection camera's registration views are kept beside it."""
+    import cv2
+
+    read = attach("plans.hand_eye", "read_T_base_cam", "registering.locating", 7)
+    reg_at = attach("reconstruction.registration", "register_at_inspection",
+                    "registering.locating", 7)
+    d = run.devices
+    tt, cam = d.inspection_turntable, d.inspection_camera
+    t = run.recipe["scan"]["command_timeout_s"]
+    with staged_output(run, out, "registering") as tmp:
+        if tmp is None:
+            return
+        T_base_cam = read(hand_eye_file)
+        views: list = []
+
+        def capture():
+            f = run.bus.call(cam, "capture", timeout=run.bus.timeout(t))
+            ok, png = cv2.imencode(".png", cv2.cvtColor(f.image, cv2.COLOR_RGB2BGR))
+            if ok:
+                fsync_write(tmp / f"view-{len(views):02d}.png", png.tobytes())
+            views.append(f)
+            return f
+
+        reg = reg_at(tt, cam, T_base_cam=T_base_cam, capture=capture,
+                     rotate=lambda a: run.bus.call(tt, "rotate_to", a,
+                                                   timeout=run.bus.timeout(t)))
+        fsync_write(tmp / "registration.json",
+                    (json.dumps(reg.summary(), indent=2) + "\n").encode())
+
+
+def tool_touches_leaves(cfg: dict) -> tuple[str, ...]:
+    """The contacts the arm may make while it lifts or pushes: the tool's links on any leaf
+    (``link:leaf-*`` patterns).  The arm cannot tell one leaf from another — a real one senses
+    force, not names — so anything else touched, or any other link touching, stops it."""
+    from drivers.config_files import config_path
+    from drivers.ring_tool import load_ring_tool_config
+
+    geometry = cfg["inspection"]["tool"].get("geometry", "robots/ring_tool.yaml")
+    links = load_ring_tool_config(config_path(geometry)).get("links", ["ring_tool"])
+    return tuple(f"{link}:leaf-*" for link in links)
+
+
+def inspection_context(run):
+    """What every leaf's inspection plans with (plans.inspection_policy.InspectionContext):
+    the twin, the registration, the hand-eye, the camera model, the site, the robot, the arm's
+    limits at the recipe's speed, the park pose."""
+    from drivers.interfaces import JointLimits
+    from plans.robot_model import RobotModel
+    from plans.site import load_inspection_site
+    from station.registration_file import read_registration
+
+    ctx_cls = attach("plans.inspection_loop", "InspectionContext", "inspecting.selecting", 7)
+    read = attach("plans.hand_eye", "read_T_base_cam", "inspecting.selecting", 7)
+    reg = read_registration(run.run_dir / "registration" / "registration.json")
+    d = run.devices
+    cfg = station_cfg(run)
+    site = load_inspection_site(cfg)
+    allowed = tool_touches_leaves(cfg)
+    lim = d.arm.limits
+    limits = JointLimits(lim.lower, lim.upper, lim.velocity * run.recipe["speed_scale"],
+                         lim.acceleration)
+    return ctx_cls(twin=_load_twin(run), registration=reg,
+                   T_base_cam=read(run.run_dir / "hand-eye" / "hand_eye.json"),
+                   intrinsics=d.inspection_camera.intrinsics, site=site,
+                   robot=RobotModel(T_world_base=site.T_world_base), limits=limits,
+                   q_park=run.bus.park_q, seed=run.recipe["seed"],
+                   contact_names=lambda leaf_id: allowed)
+
+
+def leaf_inspection(run, ctx, leaf: int, plan: dict | None = None):
+    """The leaf's ``LeafInspection`` (plans/inspection_loop.py): new, or continued from the
+    state an earlier session stored in ``plan.json``."""
+    cls = attach("plans.inspection_loop", "LeafInspection", "inspecting.selecting", 7)
+    if plan is not None:
+        return cls.from_json(ctx, plan)
+    r = run.recipe
+    return cls(ctx, leaf, r["primitive"], r["coverage_threshold"], r["retries"]["leaf_attempts"])

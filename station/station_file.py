@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from drivers.config_files import config_path
-from drivers.interfaces import Camera, Device, StereoCamera, Turntable
+from drivers.interfaces import Camera, Device, OperatorHandoff, StereoCamera, Turntable
 from station.yaml_source import ConfigError, Document, load_validated
 
 DRIVERS = {
@@ -19,6 +19,7 @@ DRIVERS = {
     "camera": ["sim", "uvc"],
     "arm": ["sim", "yumi-egm"],
     "tool": ["sim", "ring-tool"],
+    "operator": ["sim", "console"],
 }
 
 _vec3 = {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3}
@@ -108,6 +109,9 @@ SCHEMA = {
                         "intrinsics": _lens,
                         "mount": {"type": "object"},
                         "exposure": _pos_num,
+                        # T_base_cam from `botanybot calibrate hand-eye` (relative to this
+                        # file); none: every run calibrates hand-eye itself
+                        "hand_eye": {"type": "string", "minLength": 1},
                     },
                 ),
                 "arm": _device(
@@ -137,6 +141,9 @@ SCHEMA = {
             },
             "additionalProperties": False,
         },
+        # whoever carries the pot between the sites and clamps the hand-eye board
+        "operator": _device("operator", {"calibration_board": {"type": "string",
+                                                               "minLength": 1}}),
         "sim": {
             "type": "object",
             "properties": {
@@ -173,6 +180,7 @@ class StationDevices:
     inspection_camera: Camera
     arm: Device | None
     tool: Device | None
+    operator: OperatorHandoff | None = None
 
     def all(self) -> list[Device]:
         devs = [
@@ -181,7 +189,7 @@ class StationDevices:
             self.inspection_turntable,
             self.inspection_camera,
         ]
-        return devs + [d for d in (self.arm, self.tool) if d is not None]
+        return devs + [d for d in (self.arm, self.tool, self.operator) if d is not None]
 
     def __enter__(self):
         for d in self.all():
@@ -198,6 +206,22 @@ def load_station_file(path: str | Path | None = None) -> Document:
     return load_validated(path or config_path(DEFAULT_STATION), SCHEMA)
 
 
+def station_path(path: str | Path | None) -> Path:
+    """The station file a run uses (the simulated station when none is given)."""
+    return Path(path) if path is not None else config_path(DEFAULT_STATION)
+
+
+def hand_eye_file(path: str | Path | None, doc: Document | None = None) -> Path | None:
+    """The hand-eye calibration file the station file names (``inspection.camera.hand_eye``,
+    relative to the station file), or None when it names none."""
+    doc = doc or load_station_file(path)
+    name = doc.data["inspection"]["camera"].get("hand_eye")
+    if name is None:
+        return None
+    p = Path(name)
+    return p if p.is_absolute() else Path(doc.path).parent / p
+
+
 def _drivers(doc: Document) -> list[tuple[tuple, str, str]]:
     d = doc.data
     out = [
@@ -211,6 +235,8 @@ def _drivers(doc: Document) -> list[tuple[tuple, str, str]]:
         (("inspection", k), d["inspection"][k]["name"], d["inspection"][k]["driver"])
         for k in ("turntable", "camera", "arm", "tool")
     ]
+    if d.get("operator"):
+        out.append((("operator",), d["operator"]["name"], d["operator"]["driver"]))
     return out
 
 
@@ -225,6 +251,8 @@ def _device_names(data: dict) -> list[str]:
     names += [c["name"] for c in data["scan"]["stereo_cameras"]]
     names += eye_names(data)
     names += [data["inspection"][k]["name"] for k in ("turntable", "camera", "arm", "tool")]
+    if data.get("operator"):
+        names.append(data["operator"]["name"])
     return names
 
 
@@ -273,4 +301,5 @@ def open_station(
         sim.inspection_camera,
         sim.arm,
         sim.tool,
+        sim.operator,
     )

@@ -1,5 +1,6 @@
 # The CI dry run: the whole station on the simulator in a couple of minutes on 2 cores —
-# few stops, a short reconstruction, no inspection (issue 7 not built yet).
+# few stops, a short reconstruction, no inspection (its hand-eye and planning take minutes;
+# tests/station/test_run_register.py and the default recipe cover it).
 name: ci
 description: small fast dry run of the whole station for CI
 plant: pepper-1

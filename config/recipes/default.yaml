@@ -20,10 +20,10 @@ segmentation:
   measure: surface         # surface | paper (OBB extents + ellipse area)
 leaves:
   select: all
-  min_length_m: 0.02
-# Inspection (issue 7) is not wired into the run yet: with `inspect: true` the run stops in the
-# fault state at `registering` with "stage registering is not built yet (issue 7)".
-inspect: false
+  min_length_m: 0.05       # the paper's inspected leaves: longer than 5 cm
+# Inspection: the operator carries the pot to the inspection turntable, hand-eye (the station
+# file's, or calibrated in the run), plant registration, then the leaf loop per leaf.
+inspect: true
 primitive: auto            # auto | lift | push | paper
 coverage_threshold: 0.6
 retries:

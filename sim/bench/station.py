@@ -66,6 +66,12 @@ def timed_run(recipe: str, out: Path, station: Path | None) -> dict:
             "outcome": h.outcome if h else None, "stages_s": stages,
             "leaves_found": summary.get("leaves_found"),
             "leaves_measured": summary.get("leaves_measured"),
+            "leaves_inspected": summary.get("leaves_inspected"),
+            "leaves_short": summary.get("leaves_short"),
+            "leaves_skipped": summary.get("leaves_skipped"),
+            "leaves_contact": summary.get("leaves_contact"),
+            "coverage_mean": summary.get("coverage_mean"),
+            "predicted_coverage_mean": summary.get("predicted_coverage_mean"),
             "fault": fault["message"] if fault and (h and h.outcome != "done") else None,
             "log_tail": log.decode(errors="replace")[-400:] if p.returncode else ""}
 
@@ -107,7 +113,7 @@ def kill_trials(recipe: str, ref: Path, work: Path, kills: int, seed: int,
                 break
             if ended_itself and outcome == "fault":
                 break  # a session that ends in fault by itself: report it, do not loop
-            trials.append((_views(run_dir), _records(run_dir)))
+            trials.append((_views(run_dir), _records(run_dir), set(replay(run_dir).leaves_done)))
     if not (run_dir / "journal.jsonl").exists() or replay(run_dir).outcome not in ("done",
                                                                                    "fault"):
         _cli("resume", run_dir, "--quiet").communicate()
@@ -116,12 +122,14 @@ def kill_trials(recipe: str, ref: Path, work: Path, kills: int, seed: int,
     final = _views(run_dir)
     eyes = {e for (_, _, e) in final}
     records = read_records(run_dir / "journal.jsonl")
-    recaptured = rewritten = 0
-    for before, seq in trials:
+    recaptured = rewritten = leaves_touched = 0
+    for before, seq, leaves_done in trials:
+        leaves_touched += sum(1 for r in records[seq:] if r["kind"] == "command"
+                              and r.get("leaf") in leaves_done)
         rewritten += sum(final.get(k) != v for k, v in before.items())
         full = {(p, s) for (p, s, _) in before if all((p, s, e) in before for e in eyes)}
         recaptured += sum(1 for r in records[seq:] if r["kind"] == "command"
-                          and r["command"] == "capture"
+                          and r["command"] == "capture" and r["state"].split(".")[0] in PASSES
                           and (PASSES[r["state"].split(".")[0]], r["stop"]) in full)
     same_views = set(final) == set(_views(ref))
     twin_same = None
@@ -132,6 +140,7 @@ def kill_trials(recipe: str, ref: Path, work: Path, kills: int, seed: int,
             "fault": fault if h.outcome != "done" else None,
             "completed": h.outcome == "done", "wall_s": round(wall, 1),
             "finished_views_recaptured": recaptured, "finished_views_rewritten": rewritten,
+            "finished_leaves_commanded_again": leaves_touched,
             "same_views_as_uninterrupted": same_views, "twin_equal_to_uninterrupted": twin_same,
             "stages_same": h.stages_done == replay(ref).stages_done}
 
@@ -146,8 +155,13 @@ def run(recipes: list[str], kills: int, seed: int, json_path, station: Path | No
     for r in recipes:
         res = timed_run(r, work / f"{r}-{stamp}", station)
         figures["runs"][r] = res
+        cov = res["coverage_mean"]
         rows.append((f"run {r}", f"{res['outcome']} in {res['wall_s']} s; leaves found "
-                                 f"{res['leaves_found']}, measured {res['leaves_measured']}"
+                                 f"{res['leaves_found']}, measured {res['leaves_measured']}, "
+                                 f"inspected {res['leaves_inspected']} (short "
+                                 f"{res['leaves_short']}, skipped {res['leaves_skipped']}, "
+                                 f"contact {res['leaves_contact']}), coverage "
+                                 f"{'—' if cov is None else f'{cov:.2f}'}"
                      + (f"; fault: {res['fault']}" if res["fault"] else "")))
         for stage, s in res["stages_s"].items():
             rows.append((f"  {stage}", f"{s:.1f} s"))
@@ -159,6 +173,7 @@ def run(recipes: list[str], kills: int, seed: int, json_path, station: Path | No
                   + (f"; fault: {k['fault']}" if k["fault"] else "")),
                  ("  finished views captured again", str(k["finished_views_recaptured"])),
                  ("  finished views rewritten", str(k["finished_views_rewritten"])),
+                 ("  finished leaves commanded again", str(k["finished_leaves_commanded_again"])),
                  ("  same views as uninterrupted", str(k["same_views_as_uninterrupted"])),
                  ("  twin equal to uninterrupted", str(k["twin_equal_to_uninterrupted"]))]
     print(format_table(rows, "station: whole runs on the simulated station"))

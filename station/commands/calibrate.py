@@ -9,13 +9,17 @@ def register(sub) -> None:
     c = sub.add_parser(
         "calibrate",
         help="calibrate a plant-on scan and write its capture dataset (scans first if no "
-             "SCAN_DIR)",
+             "SCAN_DIR); `calibrate hand-eye`: the inspection camera in the robot base",
         description="With SCAN_DIR (the output of `botanybot scan`): calibrate it and write "
                     "calibration.json and the nerfstudio dataset (transforms.json in the plant "
                     "frame, images/, masks/) into --out.  Without: scan first into OUT/scan "
                     "(resumed if there), then write the dataset into OUT/capture.  A finished "
-                    "output is kept, never overwritten.")
-    c.add_argument("scan_dir", nargs="?", type=Path, default=None, metavar="SCAN_DIR")
+                    "output is kept, never overwritten.  `botanybot calibrate hand-eye --out "
+                    "FILE`: the operator clamps the board on the flange, the arm shows it to "
+                    "the inspection camera, the fit (T_base_cam) goes to FILE; name FILE in "
+                    "the station file as inspection.camera.hand_eye and runs use it.")
+    c.add_argument("scan_dir", nargs="?", type=Path, default=None,
+                   metavar="SCAN_DIR | hand-eye")
     c.add_argument("--station", type=Path, default=None, help="station file (default: simulated)")
     c.add_argument("--plant", default=None, help="simulated station only: the built-in plant")
     c.add_argument("--out", type=Path, required=True)
@@ -29,7 +33,44 @@ def register(sub) -> None:
                    help="m, pot tag centre to pot axis (default: fitted)")
     c.add_argument("--tag-height", type=float, default=None,
                    help="m, pot tag centre above the pot bottom (default: fitted, pot on plate)")
+    c.add_argument("--poses", type=int, default=10,
+                   help="hand-eye: board presentations to plan (at least 4 must be seen)")
+    c.add_argument("--seed", type=int, default=0, help="hand-eye: seed of the pose search")
     c.set_defaults(func=_calibrate)
+
+
+def _hand_eye(args) -> int:
+    """`botanybot calibrate hand-eye`: T_base_cam into --out (a file; never overwritten)."""
+    import os
+
+    from plans.errors import PlanningError
+    from plans.hand_eye import HandEyeError
+    from station.hand_eye_setup import calibrate_hand_eye, write_result
+    from station.station_file import load_station_file, open_station, station_path
+
+    out = args.out
+    if out.exists():
+        raise FileExistsError(f"{out} exists; a calibration is never overwritten (give a new "
+                              f"--out)")
+    if args.poses < 4:
+        raise ValueError(f"--poses {args.poses}: the hand-eye fit needs at least 4 views")
+    doc = load_station_file(args.station)
+    with open_station(args.station, plant=args.plant, with_arm=True) as st:
+        try:
+            he = calibrate_hand_eye(st, doc.data, poses=args.poses, seed=args.seed)
+        except (HandEyeError, PlanningError) as e:
+            raise ValueError(f"hand-eye calibration failed: {e}") from e
+    out.parent.mkdir(parents=True, exist_ok=True)
+    station = station_path(args.station)
+    write_result(he, out, source="botanybot calibrate hand-eye", station=str(station))
+    r = he.result
+    rel = os.path.relpath(out.resolve(), station.resolve().parent)
+    rel = out.resolve() if rel.startswith("..") else rel
+    print(f"hand-eye: board seen in {sum(he.seen)} of {len(he.seen)} views, {r.poses_used} "
+          f"used, reprojection {r.rms_px:.3f} px, residual {r.residual_mm:.3f} mm / "
+          f"{r.residual_deg:.4f}°; written to {out}")
+    print(f"to use it, add under inspection.camera in {station}:\n    hand_eye: {rel}")
+    return 0
 
 
 def _calibrate(args) -> int:
@@ -45,6 +86,8 @@ def _calibrate(args) -> int:
     from station.scan import scan
     from station.station_file import open_station
 
+    if args.scan_dir is not None and str(args.scan_dir) == "hand-eye":
+        return _hand_eye(args)
     scan_dir = args.scan_dir
     out = args.out if scan_dir is not None else args.out / "capture"
     if scan_dir is not None and not (scan_dir / "frames.jsonl").is_file():

@@ -54,16 +54,19 @@ def fire(m, *triggers) -> list[str]:
 
 def test_a_run_goes_through_every_stage_in_order():
     m = machine()
-    seen = fire(m, "start", "rotated", "captured", "all_captured", *["finished"] * 5)
+    seen = fire(m, "start", "rotated", "captured", "all_captured", *["finished"] * 4,
+                "transferred", "calibrated", "finished")
     assert fire(m, "selected", "aligned", "positioned", "manipulated", "captured")[-1] == \
         "inspecting.verifying"
-    assert fire(m, "reattempt") == ["inspecting.positioning"]  # the retry loop of a leaf
-    assert fire(m, "positioned", "manipulated", "captured", "verified", "retracted")[-1] == \
-        "inspecting.selecting"
+    # the retry loop of a leaf: let go, park, align again
+    assert fire(m, "reattempt", "realign") == ["inspecting.retracting", "inspecting.aligning"]
+    assert fire(m, "aligned", "positioned", "manipulated", "captured", "verified",
+                "retracted")[-1] == "inspecting.selecting"
     seen += fire(m, "finished", "finished")
     assert seen == ["calibrating.rotating", "calibrating.capturing", "calibrating.rotating",
                     "calibrating.solving", "scanning.rotating", "reconstructing", "modeling",
-                    "registering", "inspecting.selecting", "annotating", "done"]
+                    "registering.transferring", "registering.hand_eye", "registering.locating",
+                    "inspecting.selecting", "annotating", "done"]
 
 
 def test_without_inspection_modeling_goes_straight_to_annotating():
@@ -92,12 +95,13 @@ def test_fault_retry_and_pause_resume_return_to_the_stage(stage):
     assert m.state.split(".")[0] == stage
 
 
-def test_skip_leaf_goes_to_retracting_from_any_leaf_step():
+@pytest.mark.parametrize("event", ["skip_leaf", "abandon"])
+def test_skip_leaf_and_abandon_go_to_retracting_from_any_leaf_step(event):
     m = machine()
     m.return_stage = "inspecting"
     m.start()
-    fire(m, "selected", "aligned")
-    m.skip_leaf()
+    fire(m, "selected", "aligned", "positioned")
+    getattr(m, event)()
     assert m.state == "inspecting.retracting"
 
 

@@ -76,18 +76,16 @@ def double_annotate(run, twin_dir, inspection, report):
     return {"leaves_found": 0}
 
 
+def _all_doubles():
+    from inspect_doubles import DOUBLES
+
+    return {"calibrate": double_calibrate, "reconstruct": double_reconstruct,
+            "model": double_model, "annotate": double_annotate, **DOUBLES}
+
+
 def install_doubles(target=stages_pipeline):
-    target.calibrate = double_calibrate
-    target.reconstruct = double_reconstruct
-    target.model = double_model
-    target.annotate = double_annotate
-
-
-@pytest.fixture()
-def doubles(monkeypatch):
-    for name, fn in [("calibrate", double_calibrate), ("reconstruct", double_reconstruct),
-                     ("model", double_model), ("annotate", double_annotate)]:
-        monkeypatch.setattr(stages_pipeline, name, fn)
+    for name, fn in _all_doubles().items():
+        setattr(target, name, fn)
 
 
 SIM_STATION = Path(__file__).resolve().parents[2] / "config" / "station.sim.yaml"
@@ -233,20 +231,21 @@ def test_retries_are_limited_and_back_off(tmp_path, doubles):
     assert len(journal(run_dir, "fault")) == 3
 
 
-def test_a_stage_not_built_is_a_clear_fault_and_never_retried(tmp_path, doubles):
-    # inspection (issue 7) is not built: a run that asks for it stops at registering
+def test_a_stage_not_built_is_a_clear_fault_and_never_retried(tmp_path, doubles, monkeypatch):
+    def not_built(run, ctx, leaf, plan=None):
+        return stages_pipeline.attach("plans.no_inspection_loop", "LeafInspection",
+                                      "inspecting.selecting", 7)
+
+    monkeypatch.setattr(stages_pipeline, "leaf_inspection", not_built)
     run_dir, run = make_run(tmp_path, extra="")
     run.recipe["inspect"] = run.inspect_enabled = True
     run.recipe["leaves"]["select"] = "all"
-    outcome = run.execute()
-    if outcome == "done":
-        pytest.skip("every stage of this recipe is built now")
-    assert outcome == "fault"
+    assert run.execute() == "fault"
     f = run.fault_info
     assert f["error"] == "not_built", f
+    assert f["state"] == "inspecting.selecting"
     assert "is not built yet (issue 7)" in f["message"]
-    assert not journal(run_dir, "retry")
-    assert replay(run_dir).stages_done[-1] == "modeling"
+    assert not journal(run_dir, "retry")  # not a device fault: nothing to retry
 
 
 def test_e_stop_mid_scan_stops_all_motion_at_once_and_refuses_commands(tmp_path, doubles):
@@ -406,11 +405,27 @@ def test_verifying_loops_back_while_coverage_is_short_and_attempts_are_left(
     run_dir, run = make_run(tmp_path, extra="coverage_threshold: 0.6\n")
     run.recipe["retries"]["leaf_attempts"] = 2
     run.leaf, run.leaf_attempt = 7, 1
+
+    class Loop:  # the leaf's LeafInspection: another π is always left
+        def adjust(self, measured):
+            return True
+
+        def to_json(self):
+            return {}
+
+    run.inspection = Loop()
     got = []
-    for c in coverages:
-        fsync_write(run_dir / "inspection" / "7" / "coverage.json",
-                    json.dumps({"coverage": c}).encode())
+    from station import leaf_files
+
+    for k, c in enumerate(coverages, 1):
+        tmp = leaf_files.attempt_scratch(run_dir, 7, k)
+        leaf_files.commit_attempt(run_dir, 7, k, tmp, {"predicted": c, "achieved": c},
+                                  threshold=0.6)
         got.append(STEPS["inspecting.verifying"](run))
+        if got[-1] == "reattempt":  # retracting chooses the next π (here: always one)
+            from station.stages_inspect import _next_attempt
+
+            assert _next_attempt(run) and run.leaf_attempt == k + 1
     assert got == triggers and run.leaf_status == status
     checks = journal(run_dir, "leaf_check")
     assert [c["attempt"] for c in checks] == list(range(1, len(coverages) + 1))
@@ -503,13 +518,18 @@ def test_inspect_with_no_leaves_selected_skips_registering_and_inspecting(tmp_pa
 
 
 def test_abort_during_a_long_computation_does_not_wait_for_it(tmp_path, doubles):
+    asked = []
+
+    def ask(run):
+        asked.append(time.monotonic())
+        run.request("abort")
+
     def hook(run, state):
         if state == "reconstructing":
-            threading.Timer(0.2, run.request, args=("abort",)).start()
+            threading.Timer(0.2, ask, args=(run,)).start()
 
     run_dir, run = make_run(tmp_path, on_state=hook)
-    run.recipe["_double_delay"] = 5.0
-    t0 = time.monotonic()
+    run.recipe["_double_delay"] = 8.0
     assert run.execute() == "aborted"
-    assert time.monotonic() - t0 < 4.0
+    assert time.monotonic() - asked[0] < 4.0  # the 8 s computation is not waited for
     assert not (run_dir / "splats").exists()  # nothing half-made looks finished
