@@ -153,8 +153,9 @@ class InspectionContext:
     ``registration``: reconstruction.registration.PlantRegistration (or anything with
     T_cam_plant(θ), T_cam_turntable0, T_turntable_plant); ``T_base_cam`` from the hand-eye
     calibration; ``predict`` / ``motion`` default to plans.coverage's predict_coverage and
-    LeafMotion; ``contact_names(leaf_id)`` the object names the arm reports for the target
-    (the sim's own ids differ from the twin's: a bench maps them, a real arm has none)."""
+    LeafMotion; ``contact_names(leaf_id)`` the contacts the arm may make while it lifts or
+    pushes (``link:object`` patterns; default: the tool on any leaf — a real arm senses force,
+    not names; a bench may narrow it to the target's simulated leaf)."""
 
     twin: object
     registration: object
@@ -201,8 +202,9 @@ class InspectionContext:
                 raise PlantModelError(f"no coverage measurement: plans.coverage_image is "
                                       f"missing ({e}); pass measure=") from None
             self.measure = measure_coverage
-        if self.contact_names is None:
-            self.contact_names = lambda i: (f"leaf-{int(i)}",)
+        if self.contact_names is None:  # the tool may touch leaves; the arm cannot name them
+            touch = tuple(f"{link}:leaf-*" for link in self.robot.tool_links)
+            self.contact_names = lambda i: touch
 
     def T_cam_plant(self, theta: float) -> np.ndarray:
         return np.asarray(self.registration.T_cam_plant(theta), float)

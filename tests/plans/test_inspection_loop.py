@@ -88,8 +88,8 @@ def test_closed_loop_retries_below_threshold_and_parks_between(ctx_factory, home
     assert p1 != p2  # the retry changed π
     np.testing.assert_allclose(dev.q, home, atol=1e-9)  # parked at the end
     executes = [e for e in dev.log if e[1] == "execute"]
-    # only segments touching the target were allowed to, and only the target's name
-    assert {e[2] for e in executes} <= {(), ("leaf-4",)}
+    # only the segments that touch the target may make contact, and then only the tool, on a leaf
+    assert {e[2] for e in executes} == {(), ("ring_tool:leaf-*",)}
     assert sum(e[1] == "rotate_to" for e in dev.log) == 2
     # resumable: the state goes through JSON and back, plan and all
     back = LeafInspection.from_json(ctx, json.loads(json.dumps(out, default=float)))
