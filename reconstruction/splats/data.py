@@ -44,53 +44,88 @@ class View:
 
 def frame_to_view(f: CaptureFrame, downscale: int = 1) -> View:
     """One frame → a pinhole view at 1/``downscale`` resolution."""
+    return frame_to_views(f, (downscale,))[0]
+
+
+def frame_to_views(f: CaptureFrame, downscales=(1,)) -> list[View]:
+    """One frame → pinhole views at each 1/``downscale`` (one undistortion, one marker search)."""
     if f.mask is None:
         raise ValueError(f"frame {f.name}: no mask; reconstruction needs the plant masks "
                          "(mask_path in transforms.json)")
-    if downscale < 1 or int(downscale) != downscale:
-        raise ValueError(f"downscale must be a positive integer, got {downscale}")
+    for s in downscales:
+        if s < 1 or int(s) != s:
+            raise ValueError(f"downscale must be a positive integer, got {s}")
     K0 = f.intrinsics
-    img = f.image.astype(np.float32) / 255.0
-    mask = f.mask.astype(np.float32)
-    markers = (_markers(f.image) & ~f.mask).astype(np.float32)
+    img0 = f.image.astype(np.float32) / 255.0
+    mask0 = f.mask.astype(np.float32)
+    markers0 = (_markers(f.image) & ~f.mask).astype(np.float32)
     if any(abs(d) > 0 for d in K0.dist):
         mx, my = cv2.initUndistortRectifyMap(K0.K, np.asarray(K0.dist), None, K0.K,
                                              (K0.width, K0.height), cv2.CV_32FC1)
-        img = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        mask = cv2.remap(mask, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
-        markers = cv2.remap(markers, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
-    s = int(downscale)
-    h, w = K0.height // s, K0.width // s
-    if s > 1:
-        img = img[: h * s, : w * s].reshape(h, s, w, s, 3).mean((1, 3))
-        mask = mask[: h * s, : w * s].reshape(h, s, w, s).mean((1, 3))
-        markers = markers[: h * s, : w * s].reshape(h, s, w, s).max((1, 3))
-    K = np.array([[K0.fx / s, 0, (K0.cx + 0.5) / s - 0.5],
-                  [0, K0.fy / s, (K0.cy + 0.5) / s - 0.5], [0, 0, 1]])
-    T_cam_plant = np.linalg.inv(f.T_plant_cam)
-    return View(f.name, torch.from_numpy(np.ascontiguousarray(img, dtype=np.float32)),
-                torch.from_numpy(np.ascontiguousarray(mask, dtype=np.float32)),
-                torch.from_numpy(mask > 0.999), torch.from_numpy(markers > 0),
-                torch.tensor(T_cam_plant, dtype=torch.float32),
-                torch.tensor(K, dtype=torch.float32), w, h)
+        img0 = cv2.remap(img0, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        mask0 = cv2.remap(mask0, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+        markers0 = cv2.remap(markers0, mx, my, cv2.INTER_LINEAR,
+                             borderMode=cv2.BORDER_CONSTANT)
+    T_cam_plant = torch.tensor(np.linalg.inv(f.T_plant_cam), dtype=torch.float32)
+    out = []
+    for s in (int(d) for d in downscales):
+        h, w = K0.height // s, K0.width // s
+        img, mask, markers = img0, mask0, markers0
+        if s > 1:
+            img = img[: h * s, : w * s].reshape(h, s, w, s, 3).mean((1, 3))
+            mask = mask[: h * s, : w * s].reshape(h, s, w, s).mean((1, 3))
+            markers = markers[: h * s, : w * s].reshape(h, s, w, s).max((1, 3))
+        K = np.array([[K0.fx / s, 0, (K0.cx + 0.5) / s - 0.5],
+                      [0, K0.fy / s, (K0.cy + 0.5) / s - 0.5], [0, 0, 1]])
+        out.append(View(f.name, torch.from_numpy(np.ascontiguousarray(img, dtype=np.float32)),
+                        torch.from_numpy(np.ascontiguousarray(mask, dtype=np.float32)),
+                        torch.from_numpy(mask > 0.999), torch.from_numpy(markers > 0),
+                        T_cam_plant.clone(), torch.tensor(K, dtype=torch.float32), w, h))
+    return out
 
 
 _DETECTOR = None
+QUIET_ZONE_MODULES = 1  # a printed marker's white margin, in modules of its grid
 
 
-def _markers(image_rgb: np.ndarray) -> np.ndarray:
-    """Pixels inside detected ArUco markers (2-px margin), via the masking module's detector."""
+def _markers(image_rgb: np.ndarray, margin_px: int = 2) -> np.ndarray:
+    """Pixels of the detected ArUco prints: the black-bordered square grown by its white quiet
+    zone (the detector finds only the black border, but the mask cuts out the whole print),
+    plus ``margin_px``."""
     global _DETECTOR
-    if _DETECTOR is None:
-        from reconstruction.masking import LightboxMasker, LightboxParams
+    from reconstruction.masking import LightboxParams
 
-        _DETECTOR = LightboxMasker(params=LightboxParams(marker_dilate_px=2))
-    return _DETECTOR.marker_mask(image_rgb)
+    name = LightboxParams().marker_dictionary
+    if _DETECTOR is None:
+        d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, name))
+        _DETECTOR = (cv2.aruco.ArucoDetector(d, cv2.aruco.DetectorParameters()),
+                     d.markerSize + 2)  # data bits + the black border, in modules
+    det, modules = _DETECTOR
+    corners, _, _ = det.detectMarkers(cv2.cvtColor(image_rgb, cv2.COLOR_RGB2GRAY))
+    out = np.zeros(image_rgb.shape[:2], np.uint8)
+    grow = (modules + 2 * QUIET_ZONE_MODULES) / modules
+    for c in corners:
+        q = c.reshape(4, 2).astype(np.float64)
+        centre = q.mean(0)
+        cv2.fillConvexPoly(out, np.round(centre + grow * (q - centre)).astype(np.int32), 1)
+    if margin_px > 0:
+        out = cv2.dilate(out, np.ones((2 * margin_px + 1, 2 * margin_px + 1), np.uint8))
+    return out.astype(bool)
 
 
 def load_views(capture_dir: str | Path, downscale: int = 1) -> list[View]:
+    return load_view_pyramid(capture_dir, (downscale,))[downscale]
+
+
+def load_view_pyramid(capture_dir: str | Path, downscales) -> dict[int, list[View]]:
+    """{downscale: views}: every frame read, undistorted and searched for markers once."""
     ds = read_dataset(capture_dir)
-    return [frame_to_view(f, downscale) for f in ds.frames]
+    levels = sorted({int(s) for s in downscales})
+    out: dict[int, list[View]] = {s: [] for s in levels}
+    for f in ds.frames:
+        for s, v in zip(levels, frame_to_views(f, levels), strict=True):
+            out[s].append(v)
+    return out
 
 
 def split_views(views: list, every: int = 8) -> tuple[list, list]:

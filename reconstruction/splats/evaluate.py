@@ -9,7 +9,7 @@ import torch
 from reconstruction.splats.hull import carve
 from reconstruction.splats.losses import masked_psnr, ssim_map
 from reconstruction.splats.model import Splats
-from reconstruction.splats.render import render_view
+from reconstruction.splats.render import DEFAULT_RASTERIZE_MODE, render_view
 
 FLOATER_TOLERANCE = 0.05  # share of views that may see background at a non-floater
 
@@ -31,12 +31,13 @@ def floater_mass(model: Splats, hull_views, dilate_px: int = 1,
             "floater_view_tolerance": tol}
 
 
-def score_view(model: Splats, v, sh_degree: int, backend: str = "cpu", eps2d: float = 0.3
-               ) -> dict:
+def score_view(model: Splats, v, sh_degree: int, backend: str = "cpu", eps2d: float = 0.3,
+               rasterize_mode: str = DEFAULT_RASTERIZE_MODE) -> dict:
     with torch.no_grad():
         rgb, alpha, _ = render_view(model.tensors(), v.viewmat, v.K, v.width, v.height,
                                     sh_degree=sh_degree, background=torch.zeros(3),
-                                    backend=backend, eps2d=eps2d)
+                                    backend=backend, eps2d=eps2d,
+                                    rasterize_mode=rasterize_mode)
     rgb, a = rgb.cpu().clamp(0, 1), alpha[..., 0].cpu()
     ins = v.inside
     mse = float(((rgb[ins] - v.image[ins]) ** 2).mean())
@@ -56,11 +57,13 @@ def score_view(model: Splats, v, sh_degree: int, backend: str = "cpu", eps2d: fl
 
 
 def evaluate(model: Splats, test_views, hull_views, *, sh_degree: int,
-             backend: str = "cpu", eps2d: float = 0.3) -> dict:
-    """Mean scores over ``test_views``; floaters against the hull of ``hull_views``."""
+             backend: str = "cpu", eps2d: float = 0.3,
+             rasterize_mode: str = DEFAULT_RASTERIZE_MODE) -> dict:
+    """Mean scores over ``test_views``; floaters against the hull of ``hull_views`` (None:
+    not scored)."""
     if not test_views:
         raise ValueError("no held-out views to evaluate")
-    per = [score_view(model, v, sh_degree, backend, eps2d) for v in test_views]
+    per = [score_view(model, v, sh_degree, backend, eps2d, rasterize_mode) for v in test_views]
     mse = float(np.mean([p["mse"] for p in per]))
     out = {
         "psnr_in_mask": float(np.mean([p["psnr"] for p in per])),
@@ -74,5 +77,6 @@ def evaluate(model: Splats, test_views, hull_views, *, sh_degree: int,
         "per_view": [{k: (round(v, 5) if isinstance(v, float) else v) for k, v in p.items()
                       if k not in ("rgb", "alpha")} for p in per],
     }
-    out.update(floater_mass(model, hull_views))
+    if hull_views is not None:
+        out.update(floater_mass(model, hull_views))
     return out

@@ -6,7 +6,8 @@ import torch
 
 
 def rasterize_gsplat(means, quats, scales, opacities, colors, viewmats, Ks, width, height, *,
-                     sh_degree, backgrounds, render_mode, near_plane, far_plane, eps2d):
+                     sh_degree, backgrounds, render_mode, near_plane, far_plane, eps2d,
+                     rasterize_mode="classic"):
     """Call ``gsplat.rasterization`` once per camera and reshape its meta like ours."""
     import gsplat
 
@@ -19,7 +20,8 @@ def rasterize_gsplat(means, quats, scales, opacities, colors, viewmats, Ks, widt
         img, acc, meta = gsplat.rasterization(
             means, quats, scales, opacities, colors, viewmats[c : c + 1], K[None], width,
             height, near_plane=near_plane, far_plane=far_plane, eps2d=eps2d,
-            sh_degree=sh_degree, backgrounds=bg, render_mode=render_mode, packed=False)
+            sh_degree=sh_degree, backgrounds=bg, render_mode=render_mode,
+            rasterize_mode=rasterize_mode, packed=False)
         m2 = meta["means2d"]
         if m2.requires_grad:
             m2.retain_grad()

@@ -5,6 +5,12 @@ Camera convention: OpenCV axes, ``viewmat`` is world-to-camera (``T_cam_world``)
 ``J W Σ Wᵀ Jᵀ + eps2d·I`` with the perspective Jacobian ``J`` evaluated at the clamped
 camera-space mean (gsplat clamps x/z, y/z to 1.3× the field of view so that Gaussians far
 off-screen do not blow up).
+
+``antialiased`` (gsplat's ``rasterize_mode="antialiased"``, Mip-Splatting's 2D filter) scales
+each opacity by ``sqrt(det(Σ2) / det(Σ2 + eps2d·I))`` so that the blur keeps a splat's
+integrated alpha instead of growing it: in classic mode a sub-pixel splat blurred to eps2d
+keeps its peak opacity, which fattens thin silhouettes (measured on pepper-1 at 320×180:
+pixels with 0–10 % plant coverage rendered at alpha 0.29 on average).
 """
 
 from __future__ import annotations
@@ -49,8 +55,8 @@ class Projected:
 
 def project(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor,
             opacities: torch.Tensor, viewmat: torch.Tensor, K: torch.Tensor, width: int,
-            height: int, *, near: float = 0.01, far: float = 1e10, eps2d: float = 0.3
-            ) -> Projected:
+            height: int, *, near: float = 0.01, far: float = 1e10, eps2d: float = 0.3,
+            antialiased: bool = False) -> Projected:
     """Project and cull (behind the near plane, too faint, or entirely off-screen)."""
     R, t = viewmat[:3, :3], viewmat[:3, 3]
     p = means @ R.T + t
@@ -74,6 +80,9 @@ def project(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor,
     b = cov2[:, 0, 1]
     c = cov2[:, 1, 1] + eps2d
     det = a * c - b * b
+    if antialiased:
+        det_raw = cov2[:, 0, 0] * cov2[:, 1, 1] - cov2[:, 0, 1] ** 2
+        op = op * torch.sqrt((det_raw / det).clamp_min(0.0))
     means2d = torch.stack([fx * p[:, 0] / z + cx, fy * p[:, 1] / z + cy], -1)
     conics = torch.stack([c / det, -b / det, a / det], -1)
     with torch.no_grad():

@@ -21,6 +21,7 @@ from reconstruction.splats.sh import eval_sh
 
 BACKENDS = ("auto", "cpu", "gsplat")
 RENDER_MODES = ("RGB", "D", "ED", "RGB+D", "RGB+ED")
+RASTERIZE_MODES = ("classic", "antialiased")
 
 
 class BackendUnavailable(ValueError):
@@ -48,16 +49,21 @@ def resolve_backend(name: str) -> str:
 def rasterization(means, quats, scales, opacities, colors, viewmats, Ks, width: int,
                   height: int, *, sh_degree: int | None = None, backgrounds=None,
                   render_mode: str = "RGB", near_plane: float = 0.01, far_plane: float = 1e10,
-                  eps2d: float = 0.3, backend: str = "auto"):
+                  eps2d: float = 0.3, rasterize_mode: str = "classic", backend: str = "auto"):
     """Render C cameras → ``(render_colors [C,H,W,D'], render_alphas [C,H,W,1], meta)``.
 
     ``colors`` are per-Gaussian values [N, D] or, with ``sh_degree``, SH coefficients
     [N, K, 3]. ``render_mode`` appends accumulated ("D") or expected ("ED") depth, or renders
-    depth alone. ``meta["cameras"]`` holds, per camera, the visible Gaussians' ``gaussian_ids``,
-    their ``means2d`` (kept for densification: ``.grad`` is filled by backward) and ``radii``.
+    depth alone. ``rasterize_mode`` "antialiased" compensates the eps2d blur's opacity gain
+    (see :mod:`project`). ``meta["cameras"]`` holds, per camera, the visible Gaussians'
+    ``gaussian_ids``, their ``means2d`` (kept for densification: ``.grad`` is filled by
+    backward) and ``radii``.
     """
     if render_mode not in RENDER_MODES:
         raise ValueError(f"render_mode must be one of {RENDER_MODES}, got {render_mode!r}")
+    if rasterize_mode not in RASTERIZE_MODES:
+        raise ValueError(f"rasterize_mode must be one of {RASTERIZE_MODES}, "
+                         f"got {rasterize_mode!r}")
     if viewmats.ndim != 3 or Ks.ndim != 3 or len(viewmats) != len(Ks):
         raise ValueError(f"viewmats [C,4,4] and Ks [C,3,3] expected, got "
                          f"{tuple(viewmats.shape)} and {tuple(Ks.shape)}")
@@ -73,11 +79,13 @@ def rasterization(means, quats, scales, opacities, colors, viewmats, Ks, width: 
         return rasterize_gsplat(means, quats, scales, opacities, colors, viewmats, Ks, width,
                                 height, sh_degree=sh_degree, backgrounds=backgrounds,
                                 render_mode=render_mode, near_plane=near_plane,
-                                far_plane=far_plane, eps2d=eps2d)
+                                far_plane=far_plane, eps2d=eps2d,
+                                rasterize_mode=rasterize_mode)
     imgs, alphas, cams = [], [], []
     for c in range(len(viewmats)):
         pr = project(means, quats, scales, opacities, viewmats[c], Ks[c], width, height,
-                     near=near_plane, far=far_plane, eps2d=eps2d)
+                     near=near_plane, far=far_plane, eps2d=eps2d,
+                     antialiased=rasterize_mode == "antialiased")
         if sh_degree is not None:
             cam_centre = -viewmats[c, :3, :3].T @ viewmats[c, :3, 3]
             dirs = means[pr.ids] - cam_centre

@@ -15,7 +15,8 @@ def _rot(q):
 
 
 def render_reference(means, quats, scales, opacities, colors, viewmat, K, width, height,
-                     background=None, eps2d=0.3, near=0.01, pixels=None):
+                     background=None, eps2d=0.3, near=0.01, pixels=None,
+                     antialiased=False):
     """→ (image [H, W, D], alpha [H, W], accumulated depth [H, W]); pixel centres at integers.
 
     ``pixels``: optional list of (x, y) to render (others stay 0), for timing on a subset.
@@ -37,8 +38,11 @@ def render_reference(means, quats, scales, opacities, colors, viewmat, K, width,
         v = min(max(y / z, -cy / fy - ly), (height - cy) / fy + ly)
         J = np.array([[fx / z, 0, -fx * u / z], [0, fy / z, -fy * v / z]])
         cov2 = J @ cov_cam @ J.T + eps2d * np.eye(2)
+        o = opacities[i]
+        if antialiased:  # keep the integrated opacity of the blurred splat
+            o = o * np.sqrt(np.linalg.det(cov2 - eps2d * np.eye(2)) / np.linalg.det(cov2))
         splats.append((z, np.array([fx * x / z + cx, fy * y / z + cy]), np.linalg.inv(cov2),
-                       opacities[i], colors[i]))
+                       o, colors[i]))
     splats.sort(key=lambda s: s[0])
     D = colors.shape[1]
     img = np.zeros((height, width, D))

@@ -6,10 +6,16 @@ import torch
 
 from reconstruction.splats.rasterize import rasterization
 
+# how the trainer renders by default (TrainConfig.rasterize_mode), so that a PLY is viewed the
+# way it was fitted: "antialiased" (measured on pepper-1 at 320×180, 1500 iterations: held-out
+# alpha IoU 0.913 against 0.869 classic, in-mask PSNR 32.4 against 31.5 dB)
+DEFAULT_RASTERIZE_MODE = "antialiased"
+
 
 def render_view(params, viewmat: torch.Tensor, K: torch.Tensor, width: int, height: int, *,
                 sh_degree: int, background: torch.Tensor | None = None,
-                backend: str = "cpu", eps2d: float = 0.3):
+                backend: str = "cpu", eps2d: float = 0.3,
+                rasterize_mode: str = DEFAULT_RASTERIZE_MODE):
     """``params``: a dict of raw tensors (or a :class:`Splats`) → (rgb [H,W,3], alpha [H,W,1],
     meta)."""
     p = params if isinstance(params, dict) else params.tensors()
@@ -20,5 +26,6 @@ def render_view(params, viewmat: torch.Tensor, K: torch.Tensor, width: int, heig
     rgb, alpha, meta = rasterization(
         p["means"], p["quats"], torch.exp(p["log_scales"]), torch.sigmoid(p["logit_opacities"]),
         coeffs, viewmat.to(dev)[None], K.to(dev)[None], width, height, sh_degree=sh_degree,
-        backgrounds=bg, backend=backend, eps2d=eps2d)
+        backgrounds=bg, backend=backend, eps2d=eps2d,
+        rasterize_mode=rasterize_mode)
     return rgb[0], alpha[0], meta

@@ -19,13 +19,14 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from reconstruction.splats.data import View, load_views, split_views
+from reconstruction.splats.data import View, load_view_pyramid, split_views
 from reconstruction.splats.hull import point_colours, visual_hull
 from reconstruction.splats.losses import masked_l1, masked_psnr, ssim_map
 from reconstruction.splats.model import PARAM_NAMES, Splats, init_splats
-from reconstruction.splats.rasterize import resolve_backend
-from reconstruction.splats.render import render_view
+from reconstruction.splats.rasterize import RASTERIZE_MODES, resolve_backend
+from reconstruction.splats.render import DEFAULT_RASTERIZE_MODE, render_view
 from reconstruction.splats.strategy import DefaultStrategy, StrategyConfig
+from reconstruction.splats.visibility import prune_unseen
 
 
 @dataclass
@@ -40,6 +41,15 @@ class TrainConfig:
     alpha_weight: float = 20.0
     random_background: bool = True
     eps2d: float = 0.3  # screen-space blur (px²) added to every splat, as gsplat's eps2d
+    # "antialiased": the blur keeps each splat's integrated opacity (gsplat's mode of that name);
+    # "classic" lets it fatten thin leaves (held-out alpha IoU 0.869 vs 0.913, see render.py)
+    rasterize_mode: str = DEFAULT_RASTERIZE_MODE
+    # coarse-to-fine: from step fine_from on, train on views at 1/fine_downscale (0: never)
+    fine_downscale: int = 0
+    fine_from: int = 0
+    # drop Gaussians whose blending weight summed over all training views is below this many
+    # pixels once training ends (never-seen ones inside the pot, from the hull); 0: keep all
+    prune_unseen_weight: float = 1.0
     init_gaussians: int = 10_000
     init_opacity: float = 0.1
     hull_voxel: float = 0.003  # m
@@ -58,6 +68,14 @@ class TrainConfig:
     threads: int = 1
     checkpoint_every: int = 0  # 0: only the final checkpoint
     strategy: StrategyConfig = field(default_factory=StrategyConfig)
+
+    def __post_init__(self):
+        if self.rasterize_mode not in RASTERIZE_MODES:
+            raise ValueError(f"rasterize_mode must be one of {', '.join(RASTERIZE_MODES)}, "
+                             f"got {self.rasterize_mode!r}")
+        if self.fine_downscale < 0 or int(self.fine_downscale) != self.fine_downscale:
+            raise ValueError(f"fine_downscale must be 0 (off) or a positive integer, got "
+                             f"{self.fine_downscale}")
 
     @classmethod
     def from_dict(cls, d: dict) -> TrainConfig:
@@ -140,10 +158,17 @@ def loss_terms(rgb, alpha, v: View, crop, cfg: TrainConfig) -> dict:
 
 def train(views: list[View], cfg: TrainConfig, *, init: Splats | None = None,
           progress: bool = True, checkpoint_dir: Path | None = None,
-          time_limit_s: float | None = None) -> tuple[Splats, dict]:
-    """Optimise splats on ``views``; returns the model and a training log."""
+          time_limit_s: float | None = None, fine_views: list[View] | None = None
+          ) -> tuple[Splats, dict]:
+    """Optimise splats on ``views``; returns the model and a training log.
+
+    ``fine_views`` (the same views at a higher resolution) replace ``views`` from step
+    ``cfg.fine_from`` on.
+    """
     if not views:
         raise ValueError("no training views")
+    if fine_views is not None and len(fine_views) != len(views):
+        raise ValueError(f"{len(fine_views)} fine views for {len(views)} views")
     seed_everything(cfg.seed)
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
@@ -159,6 +184,7 @@ def train(views: list[View], cfg: TrainConfig, *, init: Splats | None = None,
     opts = _optimizers(params, cfg, scale)
     strategy = DefaultStrategy(cfg.strategy, scale)
     crops = [_crop(v) for v in views]
+    prune_views = views  # the weight threshold is in pixels of the starting resolution
     decay = (cfg.lr_means_final / cfg.lr_means) ** (1.0 / max(1, cfg.iterations))
     gen = torch.Generator().manual_seed(cfg.seed)
     order: list[int] = []
@@ -169,6 +195,9 @@ def train(views: list[View], cfg: TrainConfig, *, init: Splats | None = None,
     t_train = time.perf_counter()
     step = 0
     for step in bar:
+        if fine_views is not None and step == max(1, cfg.fine_from):
+            views, crops = fine_views, [_crop(v) for v in fine_views]
+            log["fine_from"] = step
         if not order:
             order = torch.randperm(len(views), generator=gen).tolist()
         i = order.pop()
@@ -177,7 +206,7 @@ def train(views: list[View], cfg: TrainConfig, *, init: Splats | None = None,
         bg = torch.rand(3, generator=gen) if cfg.random_background else torch.zeros(3)
         rgb, alpha, meta = render_view(params, v.viewmat, v.K, v.width, v.height,
                                        sh_degree=deg, background=bg, backend=backend,
-                                       eps2d=cfg.eps2d)
+                                       eps2d=cfg.eps2d, rasterize_mode=cfg.rasterize_mode)
         terms = loss_terms(rgb, alpha, v, crops[i], cfg)
         terms["loss"].backward()
         strategy.after_backward(params, meta)
@@ -209,6 +238,14 @@ def train(views: list[View], cfg: TrainConfig, *, init: Splats | None = None,
     if checkpoint_dir:
         save_checkpoint(checkpoint_dir / "final.pt", params, opts, step, cfg)
     model = Splats(**{k: v.detach().cpu() for k, v in params.items()})
+    if cfg.prune_unseen_weight > 0:
+        t1 = time.perf_counter()
+        model, counts = prune_unseen(model, prune_views, cfg.prune_unseen_weight, backend=backend,
+                                     eps2d=cfg.eps2d, rasterize_mode=cfg.rasterize_mode)
+        log.update(counts, unseen_seconds=time.perf_counter() - t1)
+        if progress:
+            tqdm.write(f"pruned {counts['unseen_pruned']} Gaussians seen less than "
+                       f"{cfg.prune_unseen_weight:g} px in all → {len(model)}")
     return model, log
 
 
@@ -243,21 +280,35 @@ def reconstruct(capture_dir: str | Path, out_dir: str | Path,
         raise FileExistsError(f"{ply} exists; refusing to overwrite it (choose another --out)")
     resolve_backend(cfg.backend)  # fail before any work when the backend cannot run
     t0, c0 = time.perf_counter(), time.process_time()
-    views = load_views(capture_dir, cfg.downscale)
+    fine = cfg.fine_downscale or cfg.downscale
+    pyramid = load_view_pyramid(capture_dir, {cfg.downscale, fine, 1})
+    views = pyramid[cfg.downscale]
     train_v, test_v = split_views(views, cfg.holdout_every)
+    fine_train, fine_test = split_views(pyramid[fine], cfg.holdout_every)
     model, log = train(train_v, cfg, progress=progress, checkpoint_dir=out / "checkpoints",
-                       time_limit_s=time_limit_s)
-    metrics = evaluate(model, test_v, train_v, sh_degree=cfg.sh_degree,
-                       backend=resolve_backend(cfg.backend), eps2d=cfg.eps2d)
+                       time_limit_s=time_limit_s,
+                       fine_views=fine_train if fine != cfg.downscale else None)
+    render = {"sh_degree": cfg.sh_degree, "backend": resolve_backend(cfg.backend),
+              "eps2d": cfg.eps2d, "rasterize_mode": cfg.rasterize_mode}
+    # scored at the resolution trained last; the alpha IoU also at the capture's own
+    metrics = evaluate(model, fine_test, fine_train, **render)
+    if fine != 1:
+        native = evaluate(model, split_views(pyramid[1], cfg.holdout_every)[1],
+                          None, **render)
+        metrics["native"] = {k: native[k] for k in ("alpha_iou", "alpha_iou_min",
+                                                    "alpha_iou_all_pixels", "psnr_in_mask")}
+        metrics["native"]["resolution"] = [pyramid[1][0].width, pyramid[1][0].height]
     wall = time.perf_counter() - t0
     out.mkdir(parents=True, exist_ok=True)
     write_ply(ply, model, overwrite=overwrite)
     doc = {"capture": str(capture_dir), "splats": str(ply), "wall_seconds": wall,
            "cpu_seconds": time.process_time() - c0,
-           "resolution": [views[0].width, views[0].height], "train_views": len(train_v),
+           "resolution": [fine_train[0].width, fine_train[0].height],
+           "start_resolution": [views[0].width, views[0].height], "train_views": len(train_v),
            "heldout_views": len(test_v), "gaussians": len(model),
            "iterations": log["iterations_done"], "init_seconds": log["init_seconds"],
            "train_seconds": log["train_seconds"], "heldout": metrics,
+           **{k: log[k] for k in ("unseen_pruned", "unseen_seconds", "fine_from") if k in log},
            "config": asdict(cfg), "log": log["steps"][-1] if log["steps"] else None}
     (out / "metrics.json").write_text(json.dumps(doc, indent=2))
     return doc

@@ -31,6 +31,30 @@ def render_capture(station_cfg: dict, plant: str, out: Path) -> Path:
     return out
 
 
+def true_plant(station_cfg: dict, plant: str):
+    """The simulated plant the capture shows (same name and seed as build_sim_station)."""
+    from sim.plants.generator import build_plant
+
+    return build_plant(plant, int((station_cfg.get("sim", {}) or {}).get("seed", 0)))
+
+
+def surface_distance(means: np.ndarray, opacities: np.ndarray, plant) -> dict:
+    """Distance of Gaussian centres to the plant's true visible surface (dense samples, 1e6
+    per m², so ~1 mm spacing): median, 90th percentile, opacity-weighted median."""
+    from scipy.spatial import cKDTree
+
+    from sim.twin_eval import sample_cloud
+
+    ref = sample_cloud(plant, density=1e6, noise=0.0, seed=1).points
+    d, _ = cKDTree(ref).query(np.asarray(means, np.float64))
+    order = np.argsort(d)
+    cw = np.cumsum(np.asarray(opacities, np.float64)[order])
+    return {"gaussians": len(d), "median_mm": 1e3 * float(np.median(d)),
+            "p90_mm": 1e3 * float(np.percentile(d, 90)),
+            "opacity_weighted_median_mm": 1e3 * float(d[order][np.searchsorted(cw, cw[-1] / 2)]),
+            "within_2mm": float((d <= 0.002).mean())}
+
+
 def time_rasterizer(views, n_gaussians: int = 50_000, ref_pixels: int = 24, seed: int = 0
                     ) -> dict:
     """One forward+backward of our CPU rasterizer vs the reference renderer (forward only,
@@ -78,7 +102,8 @@ def time_rasterizer(views, n_gaussians: int = 50_000, ref_pixels: int = 24, seed
             "reference_s_per_pixel": t_px, "speedup": ref / ours}
 
 
-def side_by_side(views, models: dict, sh_degree: int, path: Path, index: int = 0) -> Path:
+def side_by_side(views, models: dict, sh_degree: int, path: Path, index: int = 0,
+                 rasterize_mode: str = "antialiased") -> Path:
     """Held-out view: truth | each model, upright (the ZEDs stand on their side), cropped."""
     from reconstruction.splats.render import render_view
 
@@ -87,7 +112,7 @@ def side_by_side(views, models: dict, sh_degree: int, path: Path, index: int = 0
     for name, m in models.items():
         with torch.no_grad():
             rgb, _, _ = render_view(m, v.viewmat, v.K, v.width, v.height, sh_degree=sh_degree,
-                                    background=torch.ones(3))
+                                    background=torch.ones(3), rasterize_mode=rasterize_mode)
         panes.append((name, rgb.clamp(0, 1).numpy()))
     out = []
     for name, img in panes:
@@ -106,14 +131,15 @@ def side_by_side(views, models: dict, sh_degree: int, path: Path, index: int = 0
 def run(station_cfg: dict, *, plant: str = "pepper-1", capture: Path | None = None,
         iterations: int | None = None, json_path=None, figure: Path | None = None,
         ablation: bool = True, progress: bool = True,
-        train_limit_s: float = WALL_TARGET_S - 40) -> dict:
+        train_limit_s: float | None = WALL_TARGET_S - 40) -> dict:
     from reconstruction.splats.data import load_views, split_views
-    from reconstruction.splats.train import TrainConfig, reconstruct
+    from reconstruction.splats.ply import read_ply
+    from reconstruction.splats.train import TrainConfig, load_checkpoint, reconstruct
 
     tmp = Path(tempfile.mkdtemp(prefix="bench-reconstruction-"))
     if capture is None:
         capture = render_capture(station_cfg, plant, tmp / "capture")
-    cfg = TrainConfig(backend="cpu")
+    cfg = TrainConfig(backend="cpu")  # the trainer's defaults, as `botanybot run` uses them
     if iterations:
         cfg.iterations = iterations
     # training stops at the limit, leaving time to load, evaluate and write within the budget
@@ -121,6 +147,13 @@ def run(station_cfg: dict, *, plant: str = "pepper-1", capture: Path | None = No
                        time_limit_s=train_limit_s)
     figures = {"with_alpha_loss": _summary(main)}
     models = {"with alpha loss": tmp / "with_alpha" / "splats.ply"}
+    truth = true_plant(station_cfg, plant)
+    final = read_ply(models["with alpha loss"])
+    unpruned = load_checkpoint(tmp / "with_alpha" / "checkpoints" / "final.pt")[0]
+    figures["centre_to_surface"] = {
+        "final": surface_distance(final.means.numpy(), final.opacities.numpy(), truth),
+        "before_unseen_pruning": surface_distance(unpruned.means.numpy(),
+                                                  unpruned.opacities.numpy(), truth)}
     if ablation:
         cfg0 = TrainConfig(**{**asdict(cfg), "strategy": cfg.strategy, "alpha_weight": 0.0})
         abl = reconstruct(capture, tmp / "without_alpha", cfg0, progress=progress,
@@ -131,11 +164,9 @@ def run(station_cfg: dict, *, plant: str = "pepper-1", capture: Path | None = No
         models["without alpha loss"] = tmp / "without_alpha" / "splats.ply"
     views = load_views(capture, cfg.downscale)
     train_v, test_v = split_views(views, cfg.holdout_every)
-    if figure:
-        from reconstruction.splats.ply import read_ply
-
+    if figure and ablation:  # the picture is the ablation's: with | without the alpha loss
         side_by_side(test_v, {k: read_ply(p) for k, p in models.items()}, cfg.sh_degree,
-                     figure, index=1)
+                     figure, index=1, rasterize_mode=cfg.rasterize_mode)
         figures["figure"] = str(figure)
         figures["figure_bytes"] = figure.stat().st_size
     figures["rasterizer"] = time_rasterizer(train_v)
@@ -148,27 +179,46 @@ def run(station_cfg: dict, *, plant: str = "pepper-1", capture: Path | None = No
                        "wall": w["wall_seconds"] <= WALL_TARGET_S}
     if ablation and figures["floater_mass_ratio"] is not None:
         figures["pass"]["floater_ratio"] = figures["floater_mass_ratio"] <= FLOATER_RATIO_TARGET
+    res, res0 = main["resolution"], main["start_resolution"]
     settings = {"plant": plant, "capture": str(capture), "views": len(views),
                 "train_views": len(train_v), "heldout_views": len(test_v),
-                "resolution": [views[0].width, views[0].height],
+                "resolution": res, "start_resolution": res0,
                 "capture_resolution": [views[0].width * cfg.downscale,
                                        views[0].height * cfg.downscale],
                 "torch_threads": cfg.threads, "config": asdict(cfg),
                 "train_time_limit_s": train_limit_s,
+                "iou_definition": "alpha > 0.5 vs mask coverage > 0.5 at the scored resolution "
+                                  "(coverage: the undistorted binary mask area-averaged to it; "
+                                  "at the capture's own resolution it is the binary mask); "
+                                  "pixels of detected ArUco prints are left out",
                 "note": "CPU shared with other jobs during the run: wall times are pessimistic"}
     r = figures["rasterizer"]
+    c2s = figures["centre_to_surface"]
+    sched = (f"{res0[0]}×{res0[1]} to step {main['fine_from'] - 1}, then {res[0]}×{res[1]}"
+             if "fine_from" in main else f"{res[0]}×{res[1]}")
     rows = [
-        ("capture", f"{plant}: {len(views)} views, trained at {views[0].width}×"
-                    f"{views[0].height} (capture {views[0].width * cfg.downscale}×"
-                    f"{views[0].height * cfg.downscale}), {len(test_v)} held out"),
-        ("iterations / Gaussians", f"{w['iterations']} / {w['gaussians']}"),
+        ("capture", f"{plant}: {len(views)} views at {views[0].width * cfg.downscale}×"
+                    f"{views[0].height * cfg.downscale}, {len(test_v)} held out"),
+        ("trained at", sched + f", rasterize mode {cfg.rasterize_mode}"),
+        ("iterations / Gaussians", f"{w['iterations']} / {w['gaussians']}"
+                                   f" ({main.get('unseen_pruned', 0)} unseen pruned)"),
         ("wall time", f"{w['wall_seconds']:.0f} s (target ≤ {WALL_TARGET_S:.0f} s; "
                       f"{w['cpu_seconds']:.0f} s of CPU: the machine was shared)"),
-        ("held-out PSNR in mask", f"{w['psnr_in_mask']:.2f} dB (target ≥ {PSNR_TARGET})"),
+        ("held-out PSNR in mask", f"{w['psnr_in_mask']:.2f} dB at {res[0]}×{res[1]} "
+                                  f"(target ≥ {PSNR_TARGET})"),
         ("held-out SSIM in mask", f"{w['ssim_in_mask']:.3f}"),
-        ("held-out alpha IoU", f"{w['alpha_iou']:.4f} (target ≥ {IOU_TARGET})"),
-        ("floater mass with alpha loss", f"{w['floater_mass']:.4f}"),
+        ("held-out alpha IoU", f"{w['alpha_iou']:.4f} at {res[0]}×{res[1]} (worst view "
+                               f"{w['alpha_iou_min']:.4f}; target ≥ {IOU_TARGET})"),
     ]
+    if w.get("native"):
+        n = w["native"]
+        rows.append(("held-out alpha IoU, capture res", f"{n['alpha_iou']:.4f} at "
+                     f"{n['resolution'][0]}×{n['resolution'][1]} (binary mask)"))
+    rows += [("floater mass with alpha loss", f"{w['floater_mass']:.4f}"),
+             ("centres to true surface", f"median {c2s['final']['median_mm']:.1f} mm, p90 "
+              f"{c2s['final']['p90_mm']:.1f} mm (before unseen pruning "
+              f"{c2s['before_unseen_pruning']['median_mm']:.1f} / "
+              f"{c2s['before_unseen_pruning']['p90_mm']:.1f} mm)")]
     if ablation:
         a = figures["without_alpha_loss"]
         ratio = figures["floater_mass_ratio"]
@@ -189,8 +239,11 @@ def _summary(m: dict) -> dict:
     keys = ("psnr_in_mask", "psnr_in_mask_pooled", "ssim_in_mask", "alpha_iou",
             "alpha_iou_min", "alpha_outside_mask", "floater_mass", "floater_count")
     out = {k: h[k] for k in keys}
+    if "native" in h:
+        out["native"] = h["native"]
     out.update({k: m[k] for k in ("wall_seconds", "cpu_seconds", "init_seconds",
-                                  "train_seconds", "iterations", "gaussians")})
+                                  "train_seconds", "iterations", "gaussians", "resolution")})
+    out["unseen_pruned"] = m.get("unseen_pruned", 0)
     return out
 
 
@@ -205,13 +258,17 @@ def register(benchsub, load_station_cfg) -> None:
     b.add_argument("--iterations", type=int, default=None)
     b.add_argument("--figure", type=Path, default=Path("docs/reconstruction-alpha-ablation.png"))
     b.add_argument("--no-ablation", action="store_true")
+    b.add_argument("--time-limit", type=float, default=WALL_TARGET_S - 40,
+                   help="stop each training after this many seconds of wall time (0: never; "
+                        "for a machine shared with other jobs, where wall time is not the "
+                        "measure); default leaves 40 s of the 600 s budget for the rest")
     b.set_defaults(func=lambda a: _main(a, load_station_cfg))
 
 
 def _main(args, load_station_cfg) -> int:
     run(load_station_cfg(args.station), plant=args.plant, capture=args.capture,
         iterations=args.iterations, json_path=args.json, figure=args.figure,
-        ablation=not args.no_ablation)
+        ablation=not args.no_ablation, train_limit_s=args.time_limit or None)
     if args.json:
         print(f"figures written to {args.json}")
     return 0

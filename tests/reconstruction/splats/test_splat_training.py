@@ -61,7 +61,8 @@ def capture(tmp_path_factory):
         V = torch.tensor(np.linalg.inv(T), dtype=torch.float32)
         with torch.no_grad():
             rgb, a, _ = render_view(truth, V, Kt, W, H, sh_degree=0,
-                                    background=torch.tensor([0.9, 0.9, 0.9]))
+                                    background=torch.tensor([0.9, 0.9, 0.9]),
+                                    rasterize_mode="classic")
         img = (rgb.clamp(0, 1).numpy() * 255 + 0.5).astype(np.uint8)
         frames.append(CaptureFrame(img, K, T, mask=a[..., 0].numpy() > 0.5, name=f"v{i:02d}"))
     root = tmp_path_factory.mktemp("cap")
