@@ -132,6 +132,8 @@ def _wall_bottom(points, centre, z0, a, b, first_ring) -> float:
         if sel.sum() < 10 or _coverage(p[sel, :2], np.zeros(2)) < 0.5:
             break
         bottom -= step
+    if bottom <= 2 * step:  # the wall goes down to the lowest point: that is the bottom
+        return z0
     sel = zz >= bottom - step  # the wall, without what lies under a gap below it
     return z0 + (float(np.quantile(zz[sel], 0.002)) if sel.sum() >= 10 else bottom)
 

@@ -63,12 +63,14 @@ def _look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray) -> np.ndarray:
 
 
 def virtual_cameras(lo: np.ndarray, hi: np.ndarray, R_zup_input: np.ndarray,
-                    elevations=ELEVATIONS_DEG, azimuths: int = AZIMUTHS,
+                    elevations=None, azimuths: int | None = None,
                     size: int | None = None) -> tuple[list[np.ndarray], np.ndarray]:
     """Viewmats (world = the input frame) on rings around the box ``lo``–``hi`` (z-up
     coordinates, rows of ``R_zup_input`` are the z-up axes in input coordinates) and one from
     above; one shared intrinsic matrix (square images, ``size`` px or sized to PIXEL_M).  The
     box's bounding sphere fills the image."""
+    elevations = ELEVATIONS_DEG if elevations is None else elevations
+    azimuths = AZIMUTHS if azimuths is None else azimuths
     centre = 0.5 * (lo + hi)
     radius = 0.5 * float(np.linalg.norm(hi - lo)) + 0.01
     dist = DISTANCE * radius
@@ -167,17 +169,30 @@ def _backproject(depth: np.ndarray, K: np.ndarray, viewmat: np.ndarray) -> np.nd
 
 
 def render_views(model, views, K, px):
-    """Back-projected surface pixels of every view: points (n,3), colours (n,3), view index."""
+    """Back-projected surface pixels of every view: points (n,3), colours (n,3), view index.
+
+    One torch thread, as the trainer: on a shared 2-core machine a second intra-op thread
+    waits on a busy core (measured 5× slower here)."""
+    import torch
+
     pts, cols, vid = [np.zeros((0, 3))], [np.zeros((0, 3))], [np.zeros(0, np.int64)]
-    for i, vm in enumerate(views):
-        rgb, acc, depth = render_surface(model, vm, K, px, px)
-        m = (acc > ALPHA_MIN) & np.isfinite(depth)
-        if not m.any():
-            continue
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        for i, vm in enumerate(views):
+            _one_view(model, vm, K, px, i, pts, cols, vid)
+    finally:
+        torch.set_num_threads(threads)
+    return np.concatenate(pts), np.concatenate(cols), np.concatenate(vid)
+
+
+def _one_view(model, vm, K, px, i, pts, cols, vid) -> None:
+    rgb, acc, depth = render_surface(model, vm, K, px, px)
+    m = (acc > ALPHA_MIN) & np.isfinite(depth)
+    if m.any():
         pts.append(_backproject(np.where(m, depth, 0.0), K, vm).reshape(px, px, 3)[m])
         cols.append(rgb[m])
         vid.append(np.full(int(m.sum()), i))
-    return np.concatenate(pts), np.concatenate(cols), np.concatenate(vid)
 
 
 def surface_from_splats(path: str | Path, R_zup_input: np.ndarray, scale: float = 1.0,

@@ -85,6 +85,21 @@ def splats_file(splats: Path, name: str) -> Path | None:
     return None
 
 
+def _recon_settings(ply: Path) -> dict:
+    """What the reconstruction was trained with (its metrics.json beside the PLY), if there."""
+    import json
+
+    m = Path(ply).parent / "metrics.json"
+    out = {"file": str(ply)}
+    if m.exists():
+        d = json.loads(m.read_text())
+        h = d.get("heldout", {})
+        out.update({k: d.get(k) for k in ("capture", "iterations", "gaussians", "resolution",
+                                          "train_views", "wall_seconds")})
+        out.update({k: h.get(k) for k in ("psnr_in_mask", "alpha_iou")})
+    return out
+
+
 def run(plants=None, json_path=None, *, density=DENSITY, noise=NOISE, seed=0,
         splats: Path | None = None, plant_seed: int | None = None) -> dict:
     """``plant_seed``: the generator seed of the plants (None: each preset's own); the
@@ -123,6 +138,7 @@ def run(plants=None, json_path=None, *, density=DENSITY, noise=NOISE, seed=0,
                     if cloud is not None:
                         ev["surface_points"] = int(len(cloud.points))
                         ev["surface_seconds"] = round(t_surf, 2)
+                        ev["splats"] = _recon_settings(path)
                     key = "sampled" if src == "sampled" else "reconstruction"
                     fig[key][m][name] = ev
                     rows.append(_row(name, src, m, ev, secs))
@@ -146,9 +162,8 @@ def run(plants=None, json_path=None, *, density=DENSITY, noise=NOISE, seed=0,
         fig["reconstruction"]["missing"] = missing
         rows.append(("reconstruction rows", f"no splats.ply for: {', '.join(missing)}"))
     if not any(fig["reconstruction"][m] for m in METHODS):
-        recon_note = ("not available: no splats.ply per preset was given (--splats DIR); "
-                      "reconstruction/splats did not produce reconstructions of the presets "
-                      "for this run")
+        recon_note = ("not run: give --splats DIR with DIR/<preset>/splats.ply "
+                      "reconstructions of the station's plants")
         fig["reconstruction"] = {"available": False, "reason": recon_note}
         rows.append(("reconstruction rows", recon_note))
     fig["timing_30k"] = timing_30k(seed)

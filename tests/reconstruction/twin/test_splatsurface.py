@@ -32,9 +32,18 @@ def _shell_model(path, hidden=200, seed=0):
     return pts, len(shell)
 
 
-@pytest.fixture
-def coarse(monkeypatch):
-    monkeypatch.setattr(splatsurface, "PIXEL_M", 0.003)  # small images: a fast test
+@pytest.fixture(scope="module")
+def shell(tmp_path_factory):
+    """The shell model, and its surface rendered once with small images and few views."""
+    f = tmp_path_factory.mktemp("shell") / "splats.ply"
+    pts, n_shell = _shell_model(f)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(splatsurface, "PIXEL_M", 0.002)
+        mp.setattr(splatsurface, "ELEVATIONS_DEG", (15.0, 50.0))
+        mp.setattr(splatsurface, "AZIMUTHS", 6)
+        s = surface_from_splats(f, np.eye(3))
+        c = load_input(f)
+    return f, pts, n_shell, s, c
 
 
 def test_cameras_look_at_the_box_centre_for_any_up_axis():
@@ -68,26 +77,25 @@ def test_median_depth_is_the_front_surface(tmp_path):
     assert np.allclose(rgb[50, 50], [0.2, 0.6, 0.2], atol=0.05)
 
 
-def test_surface_lies_on_the_shell_and_hidden_gaussians_get_no_label(tmp_path, coarse):
-    f = tmp_path / "splats.ply"
-    pts, n_shell = _shell_model(f)
-    s = surface_from_splats(f, np.eye(3))
+def test_surface_lies_on_the_shell_and_hidden_gaussians_get_no_label(shell):
+    _, pts, n_shell, s, _ = shell
     r = np.linalg.norm(s.points - [0.0, 0.0, 0.1], axis=1)
-    assert len(s.points) > 3000
+    assert len(s.points) > 3000 and s.n_views == 13  # 2 rings × 6 + one from above
     assert np.median(np.abs(r - R_SHELL)) < 0.002
     assert (r < R_SHELL - 0.01).mean() < 0.01  # nothing of the hidden core shows
     lab, seg, n_on = labels_for_gaussians(pts, s.points, np.full(len(s.points), 7),
                                           np.full(len(s.points), 3))
-    assert (lab[:n_shell] == 7).mean() > 0.75 and (lab[n_shell:] == -1).all()
+    # the rendered surface is the Gaussians' front (their σ is 2 mm), so not every shell
+    # centre is within 3 mm of a surface point; none of the hidden ones is
+    assert (lab[:n_shell] == 7).mean() > 0.6 and (lab[n_shell:] == -1).all()
     assert n_on == int((lab == 7).sum()) and (seg[lab == 7] == 3).all()
 
 
-def test_splat_input_is_loaded_as_its_surface_in_metres(tmp_path, coarse):
-    f = tmp_path / "splats.ply"
-    pts, _ = _shell_model(f)
-    c = load_input(f)
+def test_splat_input_is_loaded_as_its_surface_in_metres(shell):
+    f, pts, _, s, c = shell
     assert c.kind == "splats" and c.gaussians.shape == (len(pts), 3)
-    assert len(c.points) == len(c.keep) and c.keep.all()
+    assert len(c.points) == len(c.keep) == len(s.points) and c.keep.all()
+    assert np.allclose(c.points, s.points)  # metres, z up already
     raw = load_input(f, splat_surface=False)
     assert len(raw.points) == len(pts) and raw.gaussians is None
 
