@@ -128,7 +128,10 @@ def two_lobes(centres: np.ndarray) -> np.ndarray | None:
     g = coo_matrix((np.ones(len(pr)), (pr[:, 0], pr[:, 1])), shape=(n, n))
     lap = laplacian((g + g.T).tocsr().astype(float), normed=True)
     try:
-        _, vec = eigsh(lap, k=2, sigma=-1e-3, which="LM")
+        # a seeded start vector: ARPACK's own is random, so the same cloud split differently
+        # from run to run (a resumed run's twin differed from the uninterrupted one's)
+        v0 = np.random.default_rng(n).uniform(0.5, 1.5, n)
+        _, vec = eigsh(lap, k=2, sigma=-1e-3, which="LM", v0=v0)
     except (ArpackNoConvergence, RuntimeError):
         return None
     lab = _smooth_labels(centres, (vec[:, 1] > 0).astype(np.int64))

@@ -108,3 +108,19 @@ def test_small_blade_shape_test_tells_blade_from_petiole_and_apex():
     assert not is_small_blade(petiole)
     assert not is_small_blade(apex)
     assert not is_small_blade(blade[:10])  # too few points
+
+
+def test_two_lobes_split_is_the_same_every_call():
+    """ARPACK starts from a random vector unless given one: the same cloud must split the
+    same way every time (a resumed run's twin must equal the uninterrupted run's)."""
+    from reconstruction.twin.normsplit import two_lobes
+
+    rng = np.random.default_rng(3)
+    x, y = np.array([1.0, 0, 0]), np.array([0, 1.0, 0])
+    a = _blade(rng, np.array([-0.029, 0, 0]), x, y, 0.03, 0.01)
+    b = _blade(rng, np.array([0.0, 0.029, 0]), y, -x, 0.03, 0.01)
+    vc, _ = _regions(np.concatenate([a, b]))
+    first = two_lobes(vc.centres)
+    assert first is not None
+    for _ in range(3):
+        np.testing.assert_array_equal(two_lobes(vc.centres), first)
