@@ -40,6 +40,7 @@ def calibrate_hand_eye(devices, station_cfg: dict, *, call=direct_call, poses: i
     The board comes off even when the routine fails (then the routine's error is raised; a
     failure to take the board off is only ``note``d).  The arm ends where it started.
     """
+    from plans.hand_eye import hand_eye_at_site
     from plans.site import load_inspection_site
 
     op, arm, cam = devices.operator, devices.arm, devices.inspection_camera
@@ -51,9 +52,10 @@ def calibrate_hand_eye(devices, station_cfg: dict, *, call=direct_call, poses: i
     board, site = board_of(station_cfg), load_inspection_site(station_cfg)
     call(op, "mount_board", timeout=OPERATOR_TIMEOUT_S)
     try:
-        he = _at_site(arm, cam, site, board, poses=poses, seed=seed,
-                      execute=lambda traj: call(arm, "execute", traj),
-                      capture=lambda: call(cam, "capture"))
+        he = hand_eye_at_site(arm, cam, site, board, poses=poses, seed=seed,
+                              execute=lambda traj: call(arm, "execute", traj),
+                              capture=lambda: call(cam, "capture"),
+                              planning_time_s=PLANNING_TIME_S)
     except BaseException:
         try:
             call(op, "remove_board", timeout=OPERATOR_TIMEOUT_S)
@@ -63,36 +65,6 @@ def calibrate_hand_eye(devices, station_cfg: dict, *, call=direct_call, poses: i
         raise
     call(op, "remove_board", timeout=OPERATOR_TIMEOUT_S)
     return he
-
-
-def _at_site(arm, cam, site, board, *, poses, seed, execute, capture):
-    """plans.hand_eye.hand_eye_at_site with a planning budget per move that survives a loaded
-    machine (its 3 s wall-clock limit skipped 7 of 10 views on 2 cores at load 11)."""
-    import numpy as np
-
-    from plans.collision_world import CollisionWorld
-    from plans.hand_eye import (
-        TooFewPoses,
-        camera_guess,
-        keep_out_plant,
-        presentation_poses,
-        run_hand_eye,
-    )
-    from plans.kinematics import IKSolver
-    from plans.robot_model import RobotModel
-
-    robot = RobotModel(T_world_base=site.T_world_base)
-    world = CollisionWorld(robot, site.obstacles, clearance=site.clearance,
-                           self_clearance=site.self_clearance, workspace=site.workspace)
-    keep_out_plant(world, site.turntable_position)
-    qs = presentation_poses(world, IKSolver(robot, seed=seed), board,
-                            camera_guess(world, site.turntable_position), cam.intrinsics,
-                            np.asarray(arm.joint_positions(), float), count=poses, seed=seed)
-    if len(qs) < 4:
-        raise TooFewPoses(len(qs), 4, "the pose search found too few collision-free "
-                                      "configurations showing the board")
-    return run_hand_eye(arm, cam, world, board, qs, execute=execute, capture=capture,
-                        planning_time_s=PLANNING_TIME_S)
 
 
 def write_result(he, path: Path, *, source: str, station: str | None = None) -> None:
