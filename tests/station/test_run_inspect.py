@@ -249,3 +249,35 @@ def test_a_leaf_whose_stored_loop_state_does_not_load_is_planned_afresh(tmp_path
     assert done["4"]["status"] == "inspected" and done["4"]["attempts"] == 2
     notes = [r["text"] for r in journal(run_dir, "note") if "planning afresh" in r["text"]]
     assert notes and "leaf 4" in notes[0]
+
+
+# every registering / inspecting state that drives a device, each kind of fault reply
+INSPECT_DEVICE_STATES = [
+    ("registering.transferring", "operator", "place_plant", "timeout"),
+    ("inspecting.aligning", "inspection-turntable", "rotate", "fault"),
+    ("inspecting.aligning", "brio", "capture", "timeout"),
+    ("inspecting.positioning", "yumi-right", "execute", "fault"),
+    ("inspecting.manipulating", "yumi-right", "execute", "timeout"),
+    ("inspecting.capturing", "brio", "capture", "fault"),
+    ("inspecting.retracting", "yumi-right", "execute", "timeout"),
+]
+
+
+@pytest.mark.parametrize("state,device,command,kind", INSPECT_DEVICE_STATES,
+                         ids=[f"{s[0]}-{s[1]}-{s[3]}" for s in INSPECT_DEVICE_STATES])
+def test_a_device_fault_in_each_inspection_state_goes_to_fault_then_retries(
+        tmp_path, doubles, state, device, command, kind):
+    from test_run import _inject_on_entry
+
+    run_dir, run = inspect_run(tmp_path, on_state=_inject_on_entry(state, device, command, kind))
+    assert run.execute() == "done"
+    faults = journal(run_dir, "fault")
+    assert len(faults) == 1 and faults[0]["state"] == state
+    assert faults[0]["error"] == ("DeviceTimeout" if kind == "timeout" else "DeviceFault")
+    dests = [r["dest"] for r in journal(run_dir, "transition")]
+    i = dests.index("fault")
+    assert dests[i + 1].split(".")[0] == state.split(".")[0]  # retried the same stage
+    h = replay(run_dir)
+    assert h.stages_done[-3:] == ["registering", "inspecting", "annotating"]
+    assert {k: v["status"] for k, v in h.leaves_done.items()} == {
+        "2": "inspected", "4": "inspected", "6": "skipped"}
