@@ -191,18 +191,23 @@ def _inject_on_entry(state, device, command, kind, count=1):
     return hook
 
 
-@pytest.mark.parametrize("state,device,command,kind", DEVICE_STATES,
-                         ids=[f"{s[0]}-{s[3]}" for s in DEVICE_STATES])
-def test_a_device_fault_in_each_state_goes_to_fault_then_retries(tmp_path, doubles, state,
-                                                                 device, command, kind):
-    run_dir, run = make_run(tmp_path, on_state=_inject_on_entry(state, device, command, kind))
-    assert run.execute() == "done"
+def assert_one_fault_then_retried(run_dir, state, kind):
+    """One fault, in ``state``, of the injected kind; the machine went back to that stage."""
     faults = journal(run_dir, "fault")
     assert len(faults) == 1 and faults[0]["state"] == state
     assert faults[0]["error"] == ("DeviceTimeout" if kind == "timeout" else "DeviceFault")
     dests = [r["dest"] for r in journal(run_dir, "transition")]
     i = dests.index("fault")
     assert dests[i + 1].split(".")[0] == state.split(".")[0]  # retried the same stage
+
+
+@pytest.mark.parametrize("state,device,command,kind", DEVICE_STATES,
+                         ids=[f"{s[0]}-{s[3]}" for s in DEVICE_STATES])
+def test_a_device_fault_in_each_state_goes_to_fault_then_retries(tmp_path, doubles, state,
+                                                                 device, command, kind):
+    run_dir, run = make_run(tmp_path, on_state=_inject_on_entry(state, device, command, kind))
+    assert run.execute() == "done"
+    assert_one_fault_then_retried(run_dir, state, kind)
     assert journal(run_dir, "retry")[0]["attempt"] == 2
     assert set(captures_per_stop(run_dir).values()) == {1}  # nothing captured twice
 

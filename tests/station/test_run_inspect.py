@@ -267,16 +267,11 @@ INSPECT_DEVICE_STATES = [
                          ids=[f"{s[0]}-{s[1]}-{s[3]}" for s in INSPECT_DEVICE_STATES])
 def test_a_device_fault_in_each_inspection_state_goes_to_fault_then_retries(
         tmp_path, doubles, state, device, command, kind):
-    from test_run import _inject_on_entry
+    from test_run import _inject_on_entry, assert_one_fault_then_retried
 
     run_dir, run = inspect_run(tmp_path, on_state=_inject_on_entry(state, device, command, kind))
     assert run.execute() == "done"
-    faults = journal(run_dir, "fault")
-    assert len(faults) == 1 and faults[0]["state"] == state
-    assert faults[0]["error"] == ("DeviceTimeout" if kind == "timeout" else "DeviceFault")
-    dests = [r["dest"] for r in journal(run_dir, "transition")]
-    i = dests.index("fault")
-    assert dests[i + 1].split(".")[0] == state.split(".")[0]  # retried the same stage
+    assert_one_fault_then_retried(run_dir, state, kind)
     h = replay(run_dir)
     assert h.stages_done[-3:] == ["registering", "inspecting", "annotating"]
     assert {k: v["status"] for k, v in h.leaves_done.items()} == {
