@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 import pytest
 import torch
+from test_splat_rasterizer import _camera, _scene  # the same tiny scenes and camera
 
 from drivers.interfaces import CameraIntrinsics
 from reconstruction.dataset import CaptureFrame
@@ -18,28 +19,6 @@ from reconstruction.splats.model import init_splats
 from reconstruction.splats.rasterize import rasterization
 from reconstruction.splats.reference import render_reference
 from reconstruction.splats.visibility import blend_weights, prune_unseen
-
-
-def _scene(n, seed, dtype=torch.float64, spread=0.25, scale=0.04):
-    g = torch.Generator().manual_seed(seed)
-    means = (torch.rand(n, 3, generator=g, dtype=dtype) - 0.5) * spread
-    means[:, 2] += 1.0
-    quats = torch.randn(n, 4, generator=g, dtype=dtype)
-    scales = scale * torch.exp(0.5 * torch.randn(n, 3, generator=g, dtype=dtype))
-    opac = 0.2 + 0.7 * torch.rand(n, generator=g, dtype=dtype)
-    colors = torch.rand(n, 3, generator=g, dtype=dtype)
-    return means, quats, scales, opac, colors
-
-
-def _camera(width, height, dtype=torch.float64):
-    f = 1.2 * width
-    view = torch.eye(4, dtype=dtype)
-    c, s = math.cos(0.28), math.sin(0.28)
-    view[:3, :3] = torch.tensor([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]], dtype=dtype)
-    view[:3, 3] = torch.tensor([-0.25, -0.02, 0.05], dtype=dtype)
-    K = torch.tensor([[f, 0, (width - 1) / 2 + 0.3], [0, f * 1.05, (height - 1) / 2 - 0.2],
-                      [0, 0, 1]], dtype=dtype)
-    return view, K
 
 
 def test_antialiased_forward_matches_reference_and_keeps_mass():
