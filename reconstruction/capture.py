@@ -38,7 +38,7 @@ from reconstruction.calibration import (
 from reconstruction.dataset import CaptureDataset, CaptureFrame, validate_dataset, write_dataset
 from reconstruction.marker_layout import POT_TAGS, PotTags
 from reconstruction.masking import LightboxMasker, MaskContext, Masker, Sam2Masker
-from station.scan import load_view_image, read_index
+from reconstruction.scan_index import load_view_image, read_index
 
 CAMERAS_FILE = "cameras.json"
 CALIBRATION_FILE = "calibration.json"

@@ -14,7 +14,7 @@ import hashlib
 import json
 import os
 import uuid
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import cv2
@@ -23,72 +23,13 @@ from tqdm import tqdm
 
 from drivers.atomic_files import fsync_write
 from drivers.interfaces import Frame, StereoCamera, Turntable
+from reconstruction.scan_index import INDEX, CapturedView, index_lines, load_view_image, read_index
 
-INDEX = "frames.jsonl"
-
-
-@dataclass
-class CapturedView:
-    stop: int
-    eye: str
-    file: str  # relative to the scan directory
-    sha256: str
-    angle_commanded: float  # radians
-    angle_encoder: float  # radians, the turntable's readback after settling
-    exposure_s: float
-    timestamp: float
-    width: int
-    height: int
-    commit: str = ""  # the views of one stop written together share it ("" : one per line)
-    commit_size: int = 0  # how many views that commit holds
-
+__all__ = ["CapturedView", "INDEX", "captured", "capture_stop", "load_view_image",
+           "pending_stops", "read_index", "scan", "stop_angle"]
 
 def _eye_dir(eye: str) -> str:
     return eye.replace("/", "_")
-
-
-def _lines(scan_dir: Path) -> list[CapturedView]:
-    p = Path(scan_dir) / INDEX
-    if not p.exists():
-        return []
-    views = []
-    for line in p.read_text().splitlines():
-        try:
-            views.append(CapturedView(**json.loads(line)))
-        except (json.JSONDecodeError, TypeError):
-            continue  # a line cut short by a kill
-    return views
-
-
-def read_index(scan_dir: Path, *, all_entries: bool = False) -> list[CapturedView]:
-    """The views of ``scan_dir``: per stop, its newest complete commit; sorted by (stop, eye).
-
-    A commit missing lines (a kill mid-write) does not count; a stop captured again (say its
-    image went missing) is superseded whole by the newer commit, so each (stop, eye) appears
-    once.  ``all_entries=True`` gives every parsed line, oldest first.
-    """
-    views = _lines(scan_dir)
-    if all_entries:
-        return views
-    groups: dict[str, list[CapturedView]] = {}
-    order: list[str] = []
-    for i, v in enumerate(views):
-        key = v.commit or f"line-{i}"
-        if key not in groups:
-            groups[key] = []
-            order.append(key)
-        groups[key].append(v)
-    latest: dict[int, dict[str, CapturedView]] = {}
-    for key in order:
-        g = groups[key]
-        if g[0].commit and len(g) != g[0].commit_size:
-            continue  # torn commit
-        if g[0].commit:
-            latest[g[0].stop] = {v.eye: v for v in g}
-        else:  # an entry of the older one-line-per-view layout
-            latest.setdefault(g[0].stop, {})[g[0].eye] = g[0]
-    return sorted((v for by_eye in latest.values() for v in by_eye.values()),
-                  key=lambda v: (v.stop, v.eye))
 
 
 def captured(scan_dir: Path) -> dict[tuple[int, str], CapturedView]:
@@ -153,7 +94,7 @@ def capture_stop(cameras: list[StereoCamera], scan_dir: Path, k: int, angle: flo
     wanted = [e for cam in cameras for e in cam.eyes if eyes is None or e in eyes]
     if all((k, e) in have for e in wanted):
         return []
-    taken = {v.file for v in _lines(scan_dir)}
+    taken = {v.file for v in index_lines(scan_dir)}
     views = []
     for cam in cameras:
         if not any(e in wanted for e in cam.eyes):
@@ -197,15 +138,3 @@ def scan(turntable: Turntable, cameras: list[StereoCamera], out: str | Path, *, 
         bar.update()
     bar.close()
     return [v for v in read_index(out) if v.stop < stops and v.eye in eyes]
-
-
-def load_view_image(scan_dir: str | Path, view: CapturedView) -> np.ndarray:
-    """A captured image (RGB), checked against the hash recorded when it was taken."""
-    path = Path(scan_dir) / view.file
-    data = path.read_bytes()
-    if hashlib.sha256(data).hexdigest() != view.sha256:
-        raise ValueError(f"{path}: contents do not match the hash recorded at capture")
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
-    if img is None:
-        raise ValueError(f"{path}: not a readable image")
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)

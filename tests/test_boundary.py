@@ -89,3 +89,31 @@ def test_the_checker_catches_violations(source):
 def test_the_door_is_only_open_where_declared():
     assert not violations("station/station_file.py", "from sim.station import build_sim_station\n")
     assert violations("station/recipe.py", "from sim.station import build_sim_station\n")
+
+
+# The packages below the controller never import it (ARCHITECTURE.md, "Who owns what"):
+# a format both sides need lives in the lower package.  Benchmarks in sim/bench drive the
+# station on purpose.
+BELOW_STATION = ("drivers", "plans", "reconstruction", "sim")
+MAY_IMPORT_STATION = ("sim/bench/",)
+
+
+def station_imports(rel: str, source: str) -> list[str]:
+    if rel.startswith(MAY_IMPORT_STATION):
+        return []
+    return [f"{rel} imports {m}" for m in sorted(_imports(ast.parse(source, filename=rel)))
+            if m == "station" or m.startswith("station.")]
+
+
+def test_lower_packages_never_import_the_station():
+    bad = []
+    for pkg in BELOW_STATION:
+        for path in sorted((ROOT / pkg).rglob("*.py")):
+            rel = path.relative_to(ROOT).as_posix()
+            bad += station_imports(rel, path.read_text())
+    assert not bad, "controller code reached from below it:\n" + "\n".join(bad)
+
+
+def test_the_layering_checker_catches_a_station_import():
+    assert station_imports("reconstruction/x.py", "from station.scan import read_index\n")
+    assert not station_imports("sim/bench/x.py", "from station.scan import read_index\n")
