@@ -9,9 +9,7 @@ recipe and seed: views captured again, views rewritten, stages, and the twin.
 from __future__ import annotations
 
 import json
-import os
 import random
-import signal
 import subprocess
 import sys
 import tempfile
@@ -19,33 +17,13 @@ import time
 from pathlib import Path
 
 from sim.bench import format_table, write_json
+from sim.bench.kill_harness import PASSES, finished_views, journal_lines, kill_and_resume
 from station.journal import read_records, replay
-from station.scan import read_index
-
-PASSES = {"calibrating": "calibration-pass", "scanning": "scan"}
 
 
 def _cli(*args) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "station.cli", *map(str, args)],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-
-
-def _records(run_dir: Path) -> int:
-    try:
-        return (run_dir / "journal.jsonl").read_bytes().count(b"\n")
-    except FileNotFoundError:
-        return 0
-
-
-def _views(run_dir: Path) -> dict:
-    out = {}
-    for name in PASSES.values():
-        for v in read_index(run_dir / name):
-            p = run_dir / name / v.file
-            if p.exists():
-                st = p.stat()
-                out[(name, v.stop, v.eye)] = (v.sha256, st.st_ino, st.st_mtime_ns)
-    return out
 
 
 def timed_run(recipe: str, out: Path, station: Path | None) -> dict:
@@ -84,42 +62,21 @@ def _twin_leaves(run_dir: Path) -> list:
 
 def kill_trials(recipe: str, ref: Path, work: Path, kills: int, seed: int,
                 station: Path | None) -> dict:
-    rng = random.Random(seed)
-    total = _records(ref)
     run_dir = work / "killed"
     args = ["run", recipe, "--out", run_dir, "--quiet"] + (["--station", station] if station
                                                             else [])
-    killed, trials, t0 = 0, [], time.perf_counter()
-    moments = []
-    for _ in range(3 * kills):
-        if killed >= kills:
-            break
-        p = _cli(*args)
-        target = _records(run_dir) + rng.randrange(2, max(3, 2 * total // (kills + 2)))
-        while p.poll() is None and _records(run_dir) < target:
-            time.sleep(rng.uniform(0.001, 0.02))
-        ended_itself = p.poll() is not None
-        if not ended_itself:
-            os.kill(p.pid, signal.SIGKILL)
-            killed += 1
-            moments.append(_records(run_dir))
-        p.communicate()
-        if not (run_dir / "recipe.yaml").exists():
-            continue
-        args = ["resume", run_dir, "--quiet"]
-        if (run_dir / "journal.jsonl").exists():
-            outcome = replay(run_dir).outcome
-            if outcome == "done":
-                break
-            if ended_itself and outcome == "fault":
-                break  # a session that ends in fault by itself: report it, do not loop
-            trials.append((_views(run_dir), _records(run_dir), set(replay(run_dir).leaves_done)))
+    t0 = time.perf_counter()
+    kt = kill_and_resume(_cli, args, run_dir, kills=kills, total_records=journal_lines(ref),
+                        rng=random.Random(seed),
+                        snapshot=lambda d: (finished_views(d), journal_lines(d),
+                                            set(replay(d).leaves_done)))
+    trials, killed, moments = kt.snapshots, kt.killed, kt.kill_at_records
     if not (run_dir / "journal.jsonl").exists() or replay(run_dir).outcome not in ("done",
                                                                                    "fault"):
         _cli("resume", run_dir, "--quiet").communicate()
     wall = time.perf_counter() - t0
     h = replay(run_dir)
-    final = _views(run_dir)
+    final = finished_views(run_dir)
     eyes = {e for (_, _, e) in final}
     records = read_records(run_dir / "journal.jsonl")
     recaptured = rewritten = leaves_touched = 0
@@ -131,7 +88,7 @@ def kill_trials(recipe: str, ref: Path, work: Path, kills: int, seed: int,
         recaptured += sum(1 for r in records[seq:] if r["kind"] == "command"
                           and r["command"] == "capture" and r["state"].split(".")[0] in PASSES
                           and (PASSES[r["state"].split(".")[0]], r["stop"]) in full)
-    same_views = set(final) == set(_views(ref))
+    same_views = set(final) == set(finished_views(ref))
     twin_same = None
     if h.outcome == "done" and (ref / "twin" / "twin.json").exists():
         twin_same = _twin_leaves(run_dir) == _twin_leaves(ref)

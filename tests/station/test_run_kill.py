@@ -5,16 +5,14 @@ The run is a real subprocess of the CLI (SIGKILL: no chance to clean up).  Its p
 stages are the test doubles of test_run.py, so what is tested is the controller.
 """
 
-import os
 import random
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 
+from sim.bench.kill_harness import PASSES, finished_views, journal_lines, kill_and_resume
 from station.journal import read_records, replay, sha256_file
 from station.scan import read_index
 
@@ -22,7 +20,6 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
 LAUNCH = ("import sys; sys.path.insert(0, {here!r}); import test_run; test_run.install_doubles(); "
           "from station.cli import main; sys.exit(main(sys.argv[1:]))")
-PASSES = {"calibrating": "calibration-pass", "scanning": "scan"}
 
 
 def cli(*args) -> subprocess.Popen:
@@ -36,26 +33,6 @@ def run_to_end(*args, timeout=180) -> str:
     out, _ = p.communicate(timeout=timeout)
     assert p.returncode == 0, out.decode(errors="replace")
     return out.decode(errors="replace")
-
-
-def finished_views(run_dir: Path) -> dict:
-    """(pass, stop, eye) → (sha256, inode, mtime_ns) of every indexed view on disk."""
-    out = {}
-    for name in PASSES.values():
-        d = run_dir / name
-        for v in read_index(d):
-            if (d / v.file).exists():
-                st = (d / v.file).stat()
-                out[(name, v.stop, v.eye)] = (v.sha256, st.st_ino, st.st_mtime_ns)
-    return out
-
-
-def _records(run_dir: Path) -> int:
-    try:
-        with open(run_dir / "journal.jsonl", "rb") as f:
-            return f.read().count(b"\n")
-    except FileNotFoundError:
-        return 0
 
 
 def finished_leaves(run_dir: Path) -> dict:
@@ -85,36 +62,18 @@ def kill_resume_trials(tmp_path, *, stops: int, kills: int, seed: int, inspect: 
     station = small_station(tmp_path)
     ref = tmp_path / "reference"
     run_to_end("run", rp, "--station", station, "--out", ref, "--quiet")
-    total = len(read_records(ref / "journal.jsonl"))
+    total = journal_lines(ref)
 
-    rng = random.Random(seed)
     run_dir = tmp_path / "killed"
     args = ["run", rp, "--station", station, "--out", run_dir, "--quiet"]
-    trials, killed = [], 0
-    for _ in range(3 * kills):
-        if killed >= kills:
-            break
-        p = cli(*args)
-        # a random moment: once the journal has grown past a random record count
-        target = _records(run_dir) + rng.randrange(2, max(3, 2 * total // (kills + 2)))
-        while p.poll() is None and _records(run_dir) < target:
-            time.sleep(rng.uniform(0.001, 0.02))
-        if p.poll() is None:
-            os.kill(p.pid, signal.SIGKILL)
-            killed += 1
-        p.communicate()
-        if not (run_dir / "recipe.yaml").exists():
-            continue  # killed before the run directory was made: start it again
-        args = ["resume", run_dir, "--quiet"]
-        if not (run_dir / "journal.jsonl").exists():
-            continue
-        if replay(run_dir).outcome == "done":
-            break
-        trials.append((finished_views(run_dir), len(read_records(run_dir / "journal.jsonl")),
-                       finished_leaves(run_dir), set(replay(run_dir).leaves_done)))
+    kt = kill_and_resume(cli, args, run_dir, kills=kills, total_records=total,
+                         rng=random.Random(seed),
+                         snapshot=lambda d: (finished_views(d), journal_lines(d),
+                                             finished_leaves(d), set(replay(d).leaves_done)))
+    assert not kt.ended_in_fault, read_records(run_dir / "journal.jsonl")[-3:]
     if replay(run_dir).outcome != "done":
         run_to_end("resume", run_dir, "--quiet")
-    return run_dir, ref, trials, killed
+    return run_dir, ref, kt.snapshots, kt.killed
 
 
 def check(run_dir: Path, ref: Path, trials: list) -> None:
