@@ -15,7 +15,7 @@ from reconstruction.twin.frame import fit_frame
 from reconstruction.twin.loading import Cloud
 from reconstruction.twin.measure import measure_leaf
 from reconstruction.twin.model import Component, LeafShape, Polyline, Twin
-from reconstruction.twin.potsoil import pot_soil_masks
+from reconstruction.twin.potsoil import RIM_OUT, pot_soil_masks
 
 MIN_INPUT_POINTS = 50
 NOISY = 0.0012  # m of surface spread beyond which the note warns (≈ 2 mm RMS point noise)
@@ -23,6 +23,9 @@ SHADOW_RADIUS = 0.015  # m: a leaf with another leaf's points this close above i
 MIN_STEM_VOXELS = 4
 MIN_TUBE_TREE_VOXELS = 10  # a connected tube structure smaller than this is noise
 MIN_CHAIN_NODES = 3  # shorter side chains (< 1.5 cm) are folded into their parent
+# m over the pot's bottom: points this low outside the pot lie on the table (a reconstruction
+# holds the turntable's markers, smeared ±1 cm); a leaf drooping to the table is lost too
+TABLE_BAND = 0.02
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -78,6 +81,11 @@ def build_twin(cloud: Cloud, detector: str = "ours", measure: str = "surface") -
         add("soil", np.nonzero(soil_m)[0])
     plant_idx = np.nonzero(~(pot_m | soil_m | hidden))[0]
     below = p_W[plant_idx, 2] < -0.01  # under the pot's bottom: turntable, floor, floaters
+    if frame.pot is not None:  # on the table beside the pot: turntable markers, props
+        a, b = frame.wall
+        q = p_W[plant_idx]
+        below |= (q[:, 2] < TABLE_BAND) & (np.hypot(q[:, 0], q[:, 1]) > a + b * np.clip(
+            q[:, 2], 0.0, None) + RIM_OUT)
     plant_idx = plant_idx[~below]
     stems_found, thick = False, 0.0
     if len(plant_idx) >= MIN_INPUT_POINTS:
@@ -232,10 +240,12 @@ def _plant_parts(p_W, colors, plant_idx, add, extend, comps, frame) -> tuple[boo
                 dist = 0.0
             else:
                 dist = float(tree_t.query(vc.centres[vi])[0].min())
-        on_stem = attach.on_stem_surface(vc.centres[vi], sk, node_tree)
+        offset = attach.stem_offset(vc.centres[vi], sk, node_tree)
+        on_stem = offset < attach.STEM_SURFACE
         base_order = float(order_d[vi].min()) if np.isfinite(order_d[vi]).any() else np.inf
         add("blade", idx, contact=contact, parent_key=parent_key, stem_distance=dist,
-            order=base_order, on_stem=on_stem, geo=(vc.centres[vi], order_d[vi]))
+            order=base_order, on_stem=on_stem, stem_offset=offset,
+            geo=(vc.centres[vi], order_d[vi]))
     return bool(stems), float(np.median(np.sqrt(vc.evals[:, 2])))
 
 
@@ -248,7 +258,8 @@ def _finish(p_W, comps, detector, measure, stems_found, notes,
         if kind == "blade" and c.get("on_stem"):
             kind = "stem_patch"
         segs.append(detect.Segment(k, p_W[c["idx"]], kind, attached=c.get("contact") is not None,
-                                   stem_distance=c.get("stem_distance", np.inf)))
+                                   stem_distance=c.get("stem_distance", np.inf),
+                                   stem_offset=c.get("stem_offset", np.inf)))
     if detector == "paper":
         leaf_keys = detect.paper_rule(segs)
         scores = {k: 1.0 for k in leaf_keys}
@@ -282,7 +293,7 @@ def _finish(p_W, comps, detector, measure, stems_found, notes,
                              normal=m.normal, base=base, mesh=m.mesh, score=scores.get(k, 1.0))
             leaf_pts.append(pts)
         elif kind in ("main_stem", "side_stem"):
-            pl = c["polyline"]
+            pl = _centre_line(c["polyline"], pts)
             d = _unit(pl.points[-1] - pl.points[0]) if len(pl.points) > 1 else _pca_dir(pts)
             comp = Component(0, kind, pts.mean(0), d, pts, len(pts), base=pl.points[0].copy(),
                              polyline=pl)
@@ -309,6 +320,24 @@ def _finish(p_W, comps, detector, measure, stems_found, notes,
         pk = c.get("parent_key")
         comp.parent = k_to_id.get(pk) if pk is not None else None
     return [(k, comp) for k, comp, _ in out]
+
+
+def _centre_line(pl: Polyline, pts: np.ndarray) -> Polyline:
+    """A stem's centre line with at least two points: a chain of one skeleton node (a short
+    tube on its own) gets the segment through its points' principal axis, between the 2nd
+    and 98th percentiles along it, ordered upward, with the node's radius (or the points'
+    median distance from the axis)."""
+    if len(pl.points) >= 2 or len(pts) < 2:
+        return pl
+    c = pts.mean(0)
+    d = _pca_dir(pts)
+    t = (pts - c) @ d
+    lo, hi = np.quantile(t, [0.02, 0.98])
+    if hi - lo < 1e-6:
+        return pl
+    off = np.linalg.norm((pts - c) - np.outer(t, d), axis=1)
+    r = float(pl.radius[0]) if len(pl.radius) else float(np.median(off))
+    return Polyline(np.stack([c + lo * d, c + hi * d]), np.full(2, r))
 
 
 def _shadow_classes(leaves: list[Component]) -> None:

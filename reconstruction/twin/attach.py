@@ -99,13 +99,19 @@ def petiole_end(blade: np.ndarray, sk, tips: list[int]) -> np.ndarray | None:
     return t[k] if d[k] <= PETIOLE_END else None
 
 
+def stem_offset(blade: np.ndarray, sk, node_tree) -> float:
+    """Median distance (m) of a blade's voxels from the tube skeleton's surface (distance
+    to the nearest node less its radius); inf with no skeleton."""
+    if node_tree is None:
+        return float("inf")
+    d, j = node_tree.query(blade)
+    return float(np.median(d - sk.node_radius[j]))
+
+
 def on_stem_surface(blade: np.ndarray, sk, node_tree) -> bool:
     """A flat-looking patch that lies on a thick stem's surface (within its radius plus a
     margin of the centre line) is stem, not leaf."""
-    if node_tree is None:
-        return False
-    d, j = node_tree.query(blade)
-    return bool(np.median(d - sk.node_radius[j]) < STEM_SURFACE)
+    return stem_offset(blade, sk, node_tree) < STEM_SURFACE
 
 
 def pick_contact(blade: np.ndarray, touching: np.ndarray) -> np.ndarray:

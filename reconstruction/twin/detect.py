@@ -18,6 +18,11 @@ MIN_EXTENT, MAX_EXTENT = 0.005, 0.6  # m, leaf sizes we accept
 MAX_GLOBAL_THICKNESS = 0.35  # sqrt(λ3/λ1) of the whole region: a sheet, however bent
 NOISE_EXTENT = 10.0  # a leaf is at least this many times longer than the surface spread
 NEAR_STEM = 0.02  # m: a blade this close to the stem structure counts as attached
+# a small patch hugging the tube skeleton is the bulge where a petiole joins a stem (on
+# reconstructed surfaces: 1–3 cm long, median 1–6 mm off the skeleton's surface); the
+# presets' small leaves (1–2.5 cm) stand ≥ 5.5 mm off it in sampled clouds
+JUNCTION_EXTENT = 0.03  # m
+JUNCTION_OFFSET = 0.0045  # m
 
 
 @dataclass
@@ -29,6 +34,7 @@ class Segment:
     kind: str  # what the segmentation thinks: "pot", "soil", "stem", "blade"
     attached: bool = False  # touches or nearly touches a tube
     stem_distance: float = float("inf")
+    stem_offset: float = float("inf")  # median distance from the tube skeleton's surface
 
 
 def paper_rule(segments: list[Segment]) -> set[int]:
@@ -49,6 +55,8 @@ def leaf_score(seg: Segment, have_stems: bool, spread: float = 0.0) -> float:
     ev = np.linalg.svd(p, compute_uv=False) ** 2 / len(p)
     extent = float(np.ptp(p @ np.linalg.svd(p, full_matrices=False)[2][0]))
     if not (max(MIN_EXTENT, NOISE_EXTENT * spread) <= extent <= MAX_EXTENT):
+        return 0.0
+    if extent < JUNCTION_EXTENT and seg.stem_offset < JUNCTION_OFFSET:
         return 0.0
     thickness = float(np.sqrt(ev[2] / max(ev[0], 1e-18)))
     if thickness > MAX_GLOBAL_THICKNESS:

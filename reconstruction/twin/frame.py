@@ -3,7 +3,8 @@ view (a cropped scan), the base of the main stem.
 
 Input points are metres, z up (see ``loading``).  The pot's axis is taken along z (the up
 axis the operator gave); its centre comes from circle fits to horizontal slices of the wall,
-its bottom from the lowest wall points, its top from where the wall stops being a full ring.
+its bottom from the lowest wall points (where the wall reaches its full density, if a faded
+foot lies under that), its top from where the wall stops being a full ring.
 """
 
 from __future__ import annotations
@@ -106,6 +107,7 @@ def fit_frame(points: np.ndarray) -> PlantFrame:
         body = slice(0, max(2, len(slices) - 2))  # leave out the rim slices
         b, a = np.polyfit(zc[body], rs[body], 1)
         z_bottom = _wall_bottom(points, centre, z0, a, b, float(zc[0]) - 0.5 * SLICE)
+        z_bottom = _dense_bottom(points, centre, z_bottom, a + b * (z_bottom - z0), b)
         a, zc, z0 = a + b * (z_bottom - z0), zc - (z_bottom - z0), z_bottom
         top = float(_wall_top(points, centre, z0, a, b, zc[-1] + 0.5 * SLICE))
         origin = np.array([centre[0], centre[1], z0])
@@ -136,6 +138,41 @@ def _wall_bottom(points, centre, z0, a, b, first_ring) -> float:
         return z0
     sel = zz >= bottom - step  # the wall, without what lies under a gap below it
     return z0 + (float(np.quantile(zz[sel], 0.002)) if sel.sum() >= 10 else bottom)
+
+
+EDGE_DENSITY = 0.7  # the wall's bottom edge: where its density reaches this share of the
+# wall's own (a blurred step edge rises over a few mm; its foot is not the edge)
+EDGE_BIN = 0.001  # m
+EDGE_RUN = 0.005  # m the density must stay up above the edge
+MAX_EDGE_LIFT = 0.012  # m the edge may lie above the wall's lowest points
+MIN_EDGE_LIFT = 0.002  # m: a smaller lift is the wall's own noise (a sampled wall: ≤ 1 mm)
+
+
+def _dense_bottom(points, centre, z_b, a, b) -> float:
+    """The pot's bottom edge where the wall's point density (per mm of height, on the wall
+    line) first reaches EDGE_DENSITY of its level 1–3 cm above the lowest wall points and
+    stays there for EDGE_RUN.  Why: a reconstruction's wall fades out over 5–9 mm below the
+    true bottom (its Gaussians bleed past the edge; the turntable is not in its masks), so
+    the lowest wall points lie that far under the table; a scanned or sampled wall rises to
+    its full density within its noise (≤ 1 mm), and the bottom stays where it was."""
+    p = points - [centre[0], centre[1], z_b]
+    r = np.hypot(p[:, 0], p[:, 1])
+    zz = p[:, 2]
+    on = np.abs(r - (a + b * zz)) < 0.5 * WALL_TOL
+    edges = np.arange(-0.002, 0.03 + EDGE_BIN / 2, EDGE_BIN)
+    h, _ = np.histogram(zz[on], bins=edges)
+    lo = edges[:-1]
+    level = float(np.median(h[(lo >= 0.01) & (lo < 0.03)]))
+    if level < 20:
+        return z_b
+    run = int(round(EDGE_RUN / EDGE_BIN))
+    ok = h >= EDGE_DENSITY * level
+    for k in range(len(h) - run):
+        if lo[k] > MAX_EDGE_LIFT:
+            break
+        if ok[k:k + run].all():
+            return z_b + float(lo[k]) if lo[k] >= MIN_EDGE_LIFT else z_b
+    return z_b
 
 
 def _wall_top(points, centre, z0, a, b, top_guess) -> float:

@@ -23,8 +23,12 @@ from reconstruction.twin.model import SurfaceMesh
 MIN_POINTS = 8
 SMOOTH_K = 32
 EDGE_FACTOR = 3.0  # triangles with an edge longer than this × the median edge are cut away
+MIN_EDGE_CUT = 0.005  # m: ... but never one shorter than this (the gaps of a reconstructed
+# surface and of a sparse patch; a blade's own notches and sinuses are wider)
 MIN_COS = 0.2  # a surface tilted beyond ~78° to the leaf plane is counted at that tilt
 PATH_WINDOW = 7  # points in the moving average that smooths graph paths
+MIN_DIAMETER_SHARE = 0.7  # base→tip shorter than this × the blade's geodesic diameter: the
+# base is not at the blade's end (cordate blades, base at the sinus: ≈ 0.8–0.95)
 
 
 @dataclass
@@ -143,7 +147,7 @@ def measure_leaf(points: np.ndarray, base_hint: np.ndarray | None) -> LeafMeasur
                       np.linalg.norm(t[:, 2] - t[:, 1], axis=1),
                       np.linalg.norm(t[:, 0] - t[:, 2], axis=1)], 1)
     spacing = float(np.median(edges))  # typical edge of the point spacing
-    tri = tri[edges.max(1) <= EDGE_FACTOR * max(spacing, 1e-5)]
+    tri = tri[edges.max(1) <= max(EDGE_FACTOR * spacing, MIN_EDGE_CUT)]
     mesh = SurfaceMesh(sm, tri)
     area = _surface_area(uv, tri, local_n, nrm)
     e = np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]])
@@ -163,6 +167,16 @@ def measure_leaf(points: np.ndarray, base_hint: np.ndarray | None) -> LeafMeasur
     d, pred = dijkstra(g, directed=False, indices=b, return_predecessors=True)
     reach = np.isfinite(d)
     tip = int(np.argmax(np.where(reach, d, -1)))
+    # a base in the blade's middle (a tube fragment or a passing stem touching the blade
+    # there, common on reconstructed surfaces) reaches the tip in far less than the blade's
+    # geodesic diameter: then the base is the diameter's other end (the far end from the tip)
+    d_tip = dijkstra(g, directed=False, indices=tip)
+    far = int(np.argmax(np.where(np.isfinite(d_tip), d_tip, -1)))
+    if d[tip] < MIN_DIAMETER_SHARE * d_tip[far]:
+        b = far
+        d, pred = dijkstra(g, directed=False, indices=b, return_predecessors=True)
+        reach = np.isfinite(d)
+        tip = int(np.argmax(np.where(reach, d, -1)))
     mid = _path(pred, tip)
     length = _smooth_length(sm[mid])
     dv, pv, src = dijkstra(g, directed=False, indices=mid, min_only=True,

@@ -31,6 +31,7 @@ MIN_V_ANGLE = np.deg2rad(12.0)  # the same for a region whose outline is two bla
 MIN_CONNECTED = 0.9  # the group's largest connected piece holds this share of it
 SMOOTH_RADIUS = 0.006  # m, neighbours in the label vote
 SMOOTH_ITERATIONS = 4
+TIDY_MAIN = 0.6  # share of a group its main connected piece must hold to be tidied
 
 
 def split_by_normals(vc: segment.VoxelCloud, reg: np.ndarray) -> np.ndarray:
@@ -43,20 +44,42 @@ def split_by_normals(vc: segment.VoxelCloud, reg: np.ndarray) -> np.ndarray:
         vi = todo.pop()
         if len(vi) < 2 * MIN_PART_VOXELS:
             continue
-        lab = _two(vc.centres[vi])
-        if lab is None or not all(_connected(vc, vi[lab == k]) for k in (0, 1)):
+        lab = _two(vc, vi)
+        if lab is None:
             continue
         out[vi[lab == 1]] = nxt
         nxt += 1
     return out
 
 
-def _two(c: np.ndarray) -> np.ndarray | None:
+def _two(vc: segment.VoxelCloud, vi: np.ndarray) -> np.ndarray | None:
+    """The first test's split whose two parts are each connected (a crease split that cuts
+    one blade across leaves a disconnected part; the next test may still find the seam)."""
     for test in (two_groups, v_groups, two_lobes):
-        lab = test(c)
-        if lab is not None:
+        lab = test(vc.centres[vi])
+        if lab is None:
+            continue
+        lab = _tidy(vc, vi, lab)
+        if all(_connected(vc, vi[lab == k]) for k in (0, 1)):
             return lab
     return None
+
+
+def _tidy(vc: segment.VoxelCloud, vi: np.ndarray, lab: np.ndarray) -> np.ndarray:
+    """Pieces of a group cut off from its main piece (a strip of the other blade's edge
+    whose normals turned) go to the other group, if the main piece holds ≥ TIDY_MAIN of it."""
+    lab = lab.copy()
+    for k in (0, 1):
+        sel = np.nonzero(lab == k)[0]
+        if not len(sel):
+            continue
+        mask = np.zeros(len(vc.centres), bool)
+        mask[vi[sel]] = True
+        piece = segment.components(len(mask), vc.pairs, nodes=mask)[vi[sel]]
+        cnt = np.bincount(piece)
+        if cnt.max() < len(sel) and cnt.max() >= TIDY_MAIN * len(sel):
+            lab[sel[piece != cnt.argmax()]] = 1 - k
+    return lab
 
 
 def _normal_groups(centres: np.ndarray) -> tuple[np.ndarray, float, float]:

@@ -4,8 +4,6 @@ Method, and why: on a voxel-thinned cloud (even density), the covariance of a 8 
 flat for a blade (λ3 ≪ λ2) and round or line-like for a stem or petiole (λ3 ~ λ2, or
 λ2 ≪ λ1).  Blade voxels are grouped by connectivity with a normal-agreement condition, so
 two blades that touch at an angle stay apart, and blades are cut from the tubes they join.
-Tube voxels that are far from the tube's centre line (measured by :mod:`skeleton`) are
-handed back to the blade next to them (leaf tips, narrow bases) in :func:`absorb`.
 """
 
 from __future__ import annotations

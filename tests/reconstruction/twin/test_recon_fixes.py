@@ -1,0 +1,62 @@
+"""Reconstruction-surface failure cases: a blade whose petiole hint lies in its middle, a pot
+wall that fades out below its true bottom, a stem chain of one skeleton node."""
+
+import numpy as np
+
+from reconstruction.twin.assemble import _centre_line
+from reconstruction.twin.frame import fit_frame
+from reconstruction.twin.measure import measure_leaf
+from reconstruction.twin.model import Polyline
+
+
+def _blade(length, width, n=5000, seed=0):
+    rng = np.random.default_rng(seed)
+    u, v = rng.uniform(0, length, 4 * n), rng.uniform(-width / 2, width / 2, 4 * n)
+    keep = np.abs(v) <= width / 2 * (1 - (2 * u / length - 1) ** 2)
+    p = np.stack([u[keep][:n], v[keep][:n], np.zeros(n)], 1)
+    return p + rng.normal(0, 0.0005, p.shape)
+
+
+def test_a_base_hint_in_the_blade_middle_still_measures_the_whole_blade():
+    L, W = 0.08, 0.03
+    m = measure_leaf(_blade(L, W), np.array([0.5 * L, 0.0, 0.0]))  # a tube touching mid-blade
+    assert abs(m.length - L) < 0.004
+    assert min(m.base[0], m.tip[0]) < 0.005 and max(m.base[0], m.tip[0]) > L - 0.005
+
+
+def _fading_pot(fade, seed=0):
+    """A 12 cm pot (r 5.5 → 7.5 cm, bottom at z = 0) whose wall goes on ``fade`` m under its
+    bottom with a density falling linearly to nothing (a reconstruction's bleed)."""
+    rng = np.random.default_rng(seed)
+    z = rng.uniform(-fade, 0.12, 40000)
+    keep = (z >= 0) | (rng.random(len(z)) < (z + fade) / max(fade, 1e-9))
+    z = z[keep]
+    th = rng.uniform(0, 2 * np.pi, len(z))
+    r = 0.055 + (0.075 - 0.055) * np.clip(z, 0, None) / 0.12
+    p = np.stack([r * np.cos(th), r * np.sin(th), z], 1)
+    return p + rng.normal(0, 0.0005, p.shape)
+
+
+def test_a_wall_fading_out_under_the_pot_keeps_the_bottom_near_the_edge():
+    f = fit_frame(_fading_pot(0.008))
+    assert abs(f.origin[2]) < 0.004  # the fading foot reaches −8 mm (linear: 0.7 at −2.4 mm)
+    f = fit_frame(_fading_pot(0.0))  # a sharp edge stays where it is
+    assert abs(f.origin[2]) < 0.001
+
+
+def test_a_one_node_stem_gets_a_centre_line_through_its_points():
+    rng = np.random.default_rng(0)
+    t = rng.uniform(0, 0.02, 500)
+    th = rng.uniform(0, 2 * np.pi, 500)
+    axis = np.array([0.0, 0.6, 0.8])
+    e1 = np.array([1.0, 0.0, 0.0])
+    e2 = np.cross(axis, e1)
+    pts = np.array([0.01, 0.0, 0.1]) + np.outer(t, axis) + 0.002 * (
+        np.outer(np.cos(th), e1) + np.outer(np.sin(th), e2))
+    pl = _centre_line(Polyline(pts[:1].copy(), np.array([0.002])), pts)
+    assert len(pl.points) == 2 and np.allclose(pl.radius, 0.002)
+    d = pl.points[1] - pl.points[0]
+    assert abs(d @ axis) / np.linalg.norm(d) > 0.99 and d[2] > 0  # along the tube, upward
+    assert 0.017 < np.linalg.norm(d) < 0.021
+    two = Polyline(pts[:2].copy(), np.array([0.002, 0.002]))
+    assert _centre_line(two, pts) is two  # a real centre line is left alone
