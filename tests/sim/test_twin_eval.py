@@ -122,3 +122,26 @@ def test_same_cloud_same_twin(croton):
     again = analyze(d / "croton.ply", None, units="mm")
     assert (again.labels == tw.labels).all()
     assert [c.cls for c in again.components] == [c.cls for c in tw.components]
+
+
+def test_turntable_markers_beside_the_pot_are_not_plant():
+    """A reconstruction holds the turntable's markers, smeared about the table top: they must
+    not become stems or leaves (nor the stem's root)."""
+    from reconstruction.twin.assemble import build_twin
+    from reconstruction.twin.loading import Cloud
+
+    p = build_plant("croton")
+    s = sample_cloud(p, density=2e5, seed=4)
+    rng = np.random.default_rng(4)
+    marks = []
+    for k in range(8):  # 5.5 cm squares 16 cm out, ±4 mm thick
+        a = k * np.pi / 4
+        c = 0.16 * np.array([np.cos(a), np.sin(a)])
+        uv = rng.uniform(-0.0275, 0.0275, (1500, 2))
+        marks.append(np.c_[c + uv, rng.normal(0.0, 0.004, 1500)])
+    pts = np.concatenate([s.points, *marks])
+    cloud = Cloud(pts, None, np.ones(len(pts), bool), "points", np.eye(3))
+    tw = build_twin(cloud)
+    assert (tw.labels[len(s.points):] == -1).all()
+    ev = evaluate(p, np.r_[s.truth, np.full(len(pts) - len(s.points), -1)], tw)
+    assert ev["detected"] >= 8 and ev["false_detections"] <= 1
