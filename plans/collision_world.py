@@ -17,6 +17,7 @@ makes a state invalid.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import fcl
@@ -141,6 +142,8 @@ class CollisionWorld:
             self.add(o)
         self.plant: PlantObstacles | None = None
         self.T_world_plant: np.ndarray | None = None
+        self._parts_cache = None
+        self._tool_caps = None
         self._refresh()
 
     # ---- building ----------------------------------------------------------------------
@@ -157,30 +160,86 @@ class CollisionWorld:
 
     def set_plant(self, plant: PlantObstacles, T_world_plant: np.ndarray, *,
                   leaf_max_edge: float = 0.03) -> None:
-        """Replace the plant obstacles: pot cylinder, stem capsules, a surface mesh per leaf."""
-        plant.validate()
+        """Replace the plant obstacles: pot cylinder, stem capsules, a surface mesh per leaf.
+
+        The plant's solids and leaf BVHs are built once per plant model (in its own frame) and
+        only placed again when the plant moves (each plate angle of an inspection): a BVH build
+        costs ~50 ms per leaf, a placement microseconds."""
         T = np.asarray(T_world_plant, dtype=np.float64)
-        self.obstacles = [o for o in self.obstacles if not o.plant]
         R, t = T[:3, :3], T[:3, 3]
         if abs(R[2, 2] - 1) > 1e-6:
             raise PlantModelError("the plant must stand upright (plant z = world z) for the "
                                   "pot cylinder; got a tilted T_world_plant")
-        self.obstacles.append(cylinder_obstacle("pot", t[:2], plant.pot.radius, t[2],
-                                                t[2] + plant.pot.height, kind="pot", plant=True))
+        parts = self._plant_parts(plant, leaf_max_edge)
+        self.obstacles = [o for o in self.obstacles if not o.plant]
+        for name, kind, geom, T_local, pts, pad in parts:
+            obj = fcl.CollisionObject(geom, _transform(T if T_local is None else T @ T_local))
+            P = pts @ R.T + t
+            lo, hi = P.min(0) - pad, P.max(0) + pad
+            if kind == "pot":  # upright: its box is the square round its axis, exactly
+                r = plant.pot.radius
+                lo, hi = np.r_[t[:2] - r, t[2]], np.r_[t[:2] + r, t[2] + plant.pot.height]
+            self.obstacles.append(Obstacle(name, kind, obj, lo, hi, True,
+                                           points=P if kind == "leaf" else None))
+        self.plant, self.T_world_plant = plant, T
+        self._refresh()
+
+    def _plant_parts(self, plant: PlantObstacles, leaf_max_edge: float) -> list:
+        """(name, kind, FCL geometry, its pose in the plant frame or None for a mesh, points
+        bounding it in the plant frame, AABB padding) — cached for the last plant model (models
+        are replaced, not edited in place; a changed leaf or stem list is seen)."""
+        key = (id(plant), id(plant.leaves), len(plant.leaves), id(plant.stems),
+               len(plant.stems), plant.pot.radius, plant.pot.height, float(leaf_max_edge))
+        c = self._parts_cache
+        if c is not None and c[0] == key and c[1] is plant:
+            return c[2]
+        plant.validate()
+        parts = []
+        pot = plant.pot
+        Tp = np.eye(4)
+        Tp[2, 3] = pot.height / 2
+        ring = np.array([[sx * pot.radius, sy * pot.radius, z] for sx in (-1, 1)
+                         for sy in (-1, 1) for z in (0.0, pot.height)])
+        parts.append(("pot", "pot", fcl.Cylinder(pot.radius, pot.height), Tp, ring, 0.0))
         for s in plant.stems:
-            P = np.asarray(s.polyline, float) @ R.T + t
+            P = np.asarray(s.polyline, float)
             for k in range(len(P) - 1):
-                self.obstacles.append(capsule_obstacle(s.name if len(P) == 2 else
-                                                       f"{s.name}#{k}", P[k], P[k + 1],
-                                                       s.radius, kind="stem"))
+                a, b = P[k], P[k + 1]
+                geom = fcl.Capsule(s.radius, max(float(np.linalg.norm(b - a)), 1e-9))
+                parts.append((s.name if len(P) == 2 else f"{s.name}#{k}", "stem", geom,
+                              frame_z_along(a, b), np.array([a, b]), float(s.radius)))
         for lf in plant.leaves:
             if lf.vertices is not None and lf.faces is not None and len(lf.faces):
                 v, f = np.asarray(lf.vertices, float), np.asarray(lf.faces)
             else:
                 v, f = leaf_surface_mesh(lf.points, max_edge=leaf_max_edge)
-            self.obstacles.append(mesh_obstacle(lf.name, v @ R.T + t, f))
-        self.plant, self.T_world_plant = plant, T
-        self._refresh()
+            v = np.ascontiguousarray(np.asarray(v, np.float64).reshape(-1, 3))
+            f = np.ascontiguousarray(np.asarray(f, np.int64).reshape(-1, 3))
+            if len(f) == 0:
+                raise PlantModelError(f"{lf.name}: mesh has no triangles")
+            m = fcl.BVHModel()
+            m.beginModel(len(v), len(f))
+            m.addSubModel(v, f)
+            m.endModel()
+            parts.append((lf.name, "leaf", m, None, v, 0.0))
+        self._parts_cache = (key, plant, parts)
+        return parts
+
+    def with_clearance(self, clearance: float) -> CollisionWorld:
+        """The same obstacles with the robot inflated by another ``clearance`` — e.g. a tighter
+        margin for the short straight moves at the target leaf than for the transit.  The copy
+        shares the plant-geometry cache; call :meth:`set_plant` on each world when the plant
+        moves (cheap once built)."""
+        if clearance < 0:
+            raise ValueError("clearances must be ≥ 0")
+        w = copy.copy(self)
+        w.clearance = float(clearance)
+        w.obstacles = list(self.obstacles)
+        w._robot_objs = [fcl.CollisionObject(fcl.Capsule(c.radius + w.clearance,
+                                                         float(np.linalg.norm(c.b - c.a))),
+                                             fcl.Transform()) for c in self._caps]
+        w._refresh()
+        return w
 
     def _self_pairs(self) -> np.ndarray:
         """Capsule pairs checked for self collision: links two or more joints apart that do
@@ -278,37 +337,56 @@ class CollisionWorld:
                     return hits
         return hits
 
-    def tool_collisions(self, T_world_tcp, allowed: frozenset = frozenset()) -> list[Hit]:
+    def tool_collisions(self, T_world_tcp, allowed: frozenset = frozenset(), *,
+                        first: bool = False) -> list[Hit]:
         """What the tool alone would touch with its TCP at ``T_world_tcp`` — no IK needed, so
-        goal poses whose tool is already blocked are dropped before any arm is solved for."""
-        r = self.robot
-        T_world_flange = np.asarray(T_world_tcp, float) @ np.linalg.inv(r.tool["T_flange_tcp"])
+        goal poses whose tool is already blocked are dropped before any arm is solved for.
+        Vectorised over the tool's capsules (a placement search asks this thousands of times);
+        ``first``: stop at the first hit."""
+        if self._tool_caps is None:
+            r = self.robot
+            idx = [ci for ci, c in enumerate(self._caps) if c.link in r.tool_links]
+            T_fc = np.array([r.T_flange_link(self._caps[ci].link) @ self._caps_T_link[ci]
+                             for ci in idx]).reshape(-1, 4, 4)
+            half = np.array([np.linalg.norm(self._caps[ci].b - self._caps[ci].a) / 2
+                             for ci in idx])
+            self._tool_caps = (np.array(idx, int), T_fc, half,
+                               np.linalg.inv(r.tool["T_flange_tcp"]))
+        idx, T_fc, half, T_tcp_flange = self._tool_caps
+        if not len(idx):
+            return []
+        T_world_flange = np.asarray(T_world_tcp, float) @ T_tcp_flange
+        T = np.einsum("ij,njk->nik", T_world_flange, T_fc)
+        c, ax = T[:, :3, 3], T[:, :3, 2]
+        a, b = c - ax * half[:, None], c + ax * half[:, None]
         hits: list[Hit] = []
+        if self.workspace is not None:
+            wlo, whi = self.workspace
+            out = ((a < wlo) | (a > whi) | (b < wlo) | (b > whi)).any(1)
+            if out.any():
+                hits.append(Hit(str(self._cap_links[idx[np.argmax(out)]]), "workspace"))
+                if first:
+                    return hits
+        if not len(self.obstacles):
+            return hits
+        rad = (self._cap_r[idx] + self.clearance)[:, None]
+        lo, hi = np.minimum(a, b) - rad, np.maximum(a, b) + rad
+        over = ((lo[:, None, :] <= self._hi[None]) & (hi[:, None, :] >= self._lo[None])).all(2)
         req = fcl.CollisionRequest()
-        for ci, c in enumerate(self._caps):
-            if c.link not in r.tool_links:
+        placed = set()
+        for k, oi in zip(*np.nonzero(over), strict=True):
+            ci = idx[k]
+            link, name = str(self._cap_links[ci]), self._names[oi]
+            if (link, name) in allowed or Hit(link, name) in hits:
                 continue
-            T = T_world_flange @ r.T_flange_link(c.link) @ self._caps_T_link[ci]
-            a = T[:3, 3] - T[:3, 2] * np.linalg.norm(c.b - c.a) / 2
-            b = T[:3, 3] + T[:3, 2] * np.linalg.norm(c.b - c.a) / 2
-            if self.workspace is not None and Hit(c.link, "workspace") not in hits:
-                wlo, whi = self.workspace
-                if np.any((np.r_[a, b] < np.r_[wlo, wlo]) | (np.r_[a, b] > np.r_[whi, whi])):
-                    hits.append(Hit(c.link, "workspace"))
-            rad = c.radius + self.clearance
-            lo, hi = np.minimum(a, b) - rad, np.maximum(a, b) + rad
-            over = np.all((lo <= self._hi) & (hi >= self._lo), axis=1)
-            placed = False
-            for oi in np.flatnonzero(over):
-                name = self._names[oi]
-                if (c.link, name) in allowed or Hit(c.link, name) in hits:
-                    continue
-                if not placed:
-                    self._robot_objs[ci].setTransform(_transform(T))
-                    placed = True
-                if fcl.collide(self._robot_objs[ci], self.obstacles[oi].obj, req,
-                               fcl.CollisionResult()):
-                    hits.append(Hit(c.link, name))
+            if k not in placed:
+                self._robot_objs[ci].setTransform(_transform(T[k]))
+                placed.add(k)
+            if fcl.collide(self._robot_objs[ci], self.obstacles[oi].obj, req,
+                           fcl.CollisionResult()):
+                hits.append(Hit(link, name))
+                if first:
+                    return hits
         return hits
 
     def check_state(self, q, allowed: frozenset = frozenset()) -> tuple[bool, np.ndarray]:

@@ -121,3 +121,42 @@ def test_states_beyond_the_joint_limits_are_invalid(world, home):
     q[3] = world.robot.upper[3] + 0.01
     assert not world.is_valid(q)
     assert world.check_state(q) == (False, None)
+
+
+def test_moving_a_cached_plant_answers_as_a_fresh_world(plant_world, plant, site, robot):
+    """The plant's geometry is built once and re-placed per plate angle: the hits must be
+    those of a world that built it at that angle from scratch."""
+    T = site.T_world_turntable(0.7)
+    plant_world.set_plant(plant, site.T_world_turntable(0.0))
+    plant_world.set_plant(plant, T)
+    fresh = CollisionWorld(robot, [], clearance=plant_world.clearance)
+    fresh.set_plant(plant, T)
+    rng = np.random.default_rng(4)
+    seen = 0
+    for q in rng.uniform(robot.lower, robot.upper, (150, 7)):
+        a = {h for h in plant_world.collisions(q) if h.obstacle in {o.name for o in fresh.obstacles
+                                                                   if o.plant}}
+        b = {h for h in fresh.collisions(q) if h.obstacle in {o.name for o in fresh.obstacles
+                                                              if o.plant}}
+        assert a == b
+        seen += bool(b)
+    assert seen > 0
+
+
+def test_with_clearance_shares_the_obstacles_with_another_margin(robot, make_leaf):
+    q = np.array([0.0, -1.0, 0.0, -0.8, 0.0, 0.6, 0.0])
+    p = robot.fk(q)[:3, 3]
+    plate = LeafSurface(1, points=make_leaf([0, 0, 0], size=0.2))
+    T = np.eye(4)
+    T[:3, 3] = p - [0, 0, 0.09]  # touched at 60 mm clearance, clear at 0 (the test above)
+    wide = CollisionWorld(robot, [], clearance=0.06)
+    tight = wide.with_clearance(0.0)
+    for w in (wide, tight):
+        w.set_plant(PlantObstacles([plate], [], PotCylinder(0.001, 0.001)), T)
+    assert tight.clearance == 0.0 and wide.clearance == 0.06
+    assert [o.name for o in tight.obstacles] == [o.name for o in wide.obstacles]
+    assert Hit("ring_tool", "leaf-1") in wide.collisions(q)
+    assert Hit("ring_tool", "leaf-1") not in tight.collisions(q)
+    assert len(wide.tool_collisions(robot.fk(q), first=True)) == 1
+    with pytest.raises(ValueError):
+        wide.with_clearance(-0.001)
