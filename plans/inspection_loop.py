@@ -31,7 +31,7 @@ from plans.inspection_policy import (
     motion_for,
 )
 from plans.plan_file import plan_from_dict, plan_to_dict
-from plans.primitives import leaf_model
+from plans.primitives import ToolPlacement, leaf_model
 from plans.timing import time_path
 
 PARK_TOLERANCE = 0.01  # rad: the arm counts as parked this close to q_park (every joint)
@@ -71,6 +71,7 @@ class LeafInspection:
         self.before: np.ndarray | None = None
         self.outcome: str = "pending"  # pending | observed | below_threshold | skipped | stopped
         self._prefer: dict = {}
+        self._avoid: set = set()  # (θ, placement) the leaf slipped off / did not follow
         self._min_beta = 0.0
         self._hinge = 0  # hinge hypothesis planned under
 
@@ -78,7 +79,8 @@ class LeafInspection:
     def choose(self) -> InspectionChoice | Skip:
         t0 = time.perf_counter()
         r = choose(self.ctx, self.leaf_id, self.mode, exclude=frozenset(self.tried),
-                   min_beta=self._min_beta, prefer=self._prefer, hinge=self._hinge)
+                   min_beta=self._min_beta, prefer=self._prefer, hinge=self._hinge,
+                   avoid=frozenset(self._avoid))
         if isinstance(r, Skip):
             self.skip, self.choice = r, None
             if not self.history:
@@ -238,11 +240,14 @@ class LeafInspection:
             self._min_beta = abs(ch.params.beta) + np.radians(5)  # it moved, but not enough
         elif (ch is not None and np.isfinite(rest) and c <= rest + 0.1
               and ch.params.manipulation.path == "arc"):
-            # the leaf did not turn (slipped off the ring): the hinge guess is wrong — the ring
-            # circled the wrong axis; plan under the next hypothesis
+            # the leaf did not turn (slipped off the ring): the hinge guess may be wrong — the
+            # ring circled the wrong axis; plan under the next hypothesis, from another pose
             self._hinge, self._min_beta, self._prefer = self._hinge + 1, 0.0, {}
+            self._avoid.add((round(ch.params.theta, 6), ch.params.placement))
         else:  # it did not do what the twin said: avoid the same θ and placement
             self._prefer = {}
+            if ch is not None:
+                self._avoid.add((round(ch.params.theta, 6), ch.params.placement))
         r = self.choose()
         return not isinstance(r, Skip)
 
@@ -277,6 +282,8 @@ class LeafInspection:
              "attempts": self.attempts, "outcome": self.outcome, "history": self.history,
              "tried": [list(k) for k in self.tried], "done_segments": self.done_segments,
              "angle_rad": self.angle, "min_beta_rad": self._min_beta, "hinge": self._hinge,
+             "avoid": [[th, pl.to_json()] for th, pl in sorted(
+                 self._avoid, key=lambda a: (a[0], str(a[1])))],
              "skip": None if self.skip is None else {"reason": self.skip.reason,
                                                      "details": self.skip.details}}
         if self.choice is not None:
@@ -297,6 +304,7 @@ class LeafInspection:
         li.done_segments = list(d["done_segments"])
         li.angle, li._min_beta = d.get("angle_rad"), float(d.get("min_beta_rad", 0.0))
         li._hinge = int(d.get("hinge", 0))
+        li._avoid = {(float(th), ToolPlacement.from_json(pl)) for th, pl in d.get("avoid", [])}
         if d.get("skip"):
             li.skip = Skip(li.leaf_id, d["skip"]["reason"], d["skip"].get("details", {}))
         c = d.get("choice")

@@ -27,14 +27,20 @@ from plans.primitives import (
     LeafModel,
     Manipulation,
     PlanningContext,
+    ReachCache,
     ToolPlacement,
     alignment_angle,
     alignment_angles,
+    contact_pose,
     hidden_side,
     leaf_model,
     paper_distance,
     placement_grid,
+    placement_set,
     plan_primitives,
+    press_tool_check,
+    rank_placements,
+    target_contacts,
 )
 from plans.robot_model import RobotModel
 from plans.site import InspectionSite
@@ -54,6 +60,14 @@ class PolicySettings:
     max_beta_deg: float = 55.0  # below the sim's 60–80° break angles with margin; a real leaf
     #                            breaks somewhere there too
     max_placements: int = 8  # placements planned (past the cheap tool check) per candidate
+    sweep_checks: int = 300  # best-ranked placements whose ring sweep is checked per candidate
+    # Clearance of the arm at the target (slide in, press, release, retreat) vs the site's 10 mm
+    # in transit: the twin's surfaces are within ~4 mm of the true ones on sampled twins and
+    # the plant's registration adds ~2 mm (independent: √(4² + 2²) ≈ 4.5 mm); 5 mm keeps the
+    # arm and the ring off the neighbours and stems under that error, while the ring itself
+    # may touch the target blade (and its petiole).  10 mm everywhere left most leaves of a
+    # rosette without a plan.
+    near_clearance: float = 0.005
     time_budget_s: float = 60.0  # CPU seconds of planning per leaf, all candidates
     candidates_planned: int = 10  # at most this many (θ, β, φ) candidates planned per choice
     min_predicted: float = 0.05  # below this best prediction the leaf is skipped, not tried
@@ -184,9 +198,13 @@ class InspectionContext:
                                    clearance=self.site.clearance,
                                    self_clearance=self.site.self_clearance,
                                    workspace=self.site.workspace)
+            near = world.with_clearance(min(self.settings.near_clearance, world.clearance))
             self.planning = PlanningContext(world, JointPlanner(world, self.planner_settings),
                                             IKSolver(self.robot, seed=self.seed), self.limits,
-                                            self.site.T_world_base)
+                                            self.site.T_world_base, near_scene=near)
+        self._angle = None
+        self.reach_caches: dict = {}  # (leaf id, θ) → plans.primitives.ReachCache
+        self.ranked: dict = {}  # (leaf id, θ, side) → ranked placements
         if self.predict is None or self.motion is None:
             try:
                 from plans import coverage
@@ -222,8 +240,14 @@ class InspectionContext:
         return out
 
     def set_angle(self, theta: float) -> np.ndarray:
+        """Put the plant at plate angle θ in the planner's worlds (the transit's and the one at
+        the target)."""
         T = self.T_world_plant(theta)
-        self.planning.scene.set_plant(self.obstacles, T)
+        if self._angle is None or abs(self._angle - theta) > 1e-9:
+            self.planning.scene.set_plant(self.obstacles, T)
+            if self.planning.near_scene is not None:
+                self.planning.near_scene.set_plant(self.obstacles, T)
+            self._angle = float(theta)
         return T
 
 
@@ -285,11 +309,22 @@ def candidates(ctx: InspectionContext, leaf: LeafModel, mode: str, exclude=froze
     return out
 
 
-def placements_for(ctx: InspectionContext, leaf: LeafModel, mode: str, kind: str):
+def placements_for(ctx: InspectionContext, leaf_world: LeafModel, mode: str, kind: str,
+                   theta: float) -> list[ToolPlacement]:
+    """The tool poses to plan from, best first.  Paper: under/over the centre, 5 cm off, the
+    planner's five ring turns.  Ours: the searched set (plans.primitives.placement_set: along
+    and across the blade, the handle from any side, tilts, stand-offs) with the tool alone free
+    at every pose, ranked (rank_placements); cached per leaf, θ and side."""
     side = SIDES[kind]
-    if mode == "paper":  # tool under/over the centre, 5 cm off, the planner's five ring turns
-        return placement_grid(leaf, side, offsets=(0.0,), tilts_deg=(0.0,), standoffs=(0.05,))
-    return placement_grid(leaf, side)
+    if mode == "paper":
+        return placement_grid(leaf_world, side, offsets=(0.0,), tilts_deg=(0.0,),
+                              standoffs=(0.05,))
+    key = (leaf_world.leaf_id, round(theta, 6), side)
+    if key not in ctx.ranked:
+        touch = target_contacts(ctx.planning.scene, leaf_world)
+        ctx.ranked[key] = rank_placements(ctx.planning, leaf_world,
+                                          placement_set(leaf_world, side), touch)
+    return [r.placement for r in ctx.ranked[key]]
 
 
 def manipulation_for(c: Candidate, leaf_world: LeafModel, placement: ToolPlacement):
@@ -307,9 +342,10 @@ def st_min_predicted(ctx: InspectionContext) -> float:
 
 def choose(ctx: InspectionContext, leaf_id: int, mode: str = "auto", *,
            exclude=frozenset(), min_beta: float = 0.0, prefer: dict | None = None,
-           hinge: int = 0) -> InspectionChoice | Skip:
+           hinge: int = 0, avoid=frozenset()) -> InspectionChoice | Skip:
     """Best predicted candidate that plans collision-free, or Skip(reason).  ``hinge``: the
-    hinge hypothesis to plan under (a retry moves on when the leaf did not turn as predicted)."""
+    hinge hypothesis to plan under (a retry moves on when the leaf did not turn as predicted);
+    ``avoid``: (round(θ, 6), ToolPlacement) pairs not to use again (the leaf slipped off)."""
     if mode not in MODES:
         raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
     t0, c0 = time.perf_counter(), time.process_time()
@@ -328,7 +364,7 @@ def choose(ctx: InspectionContext, leaf_id: int, mode: str = "auto", *,
                     {"best_predicted": ranked[0][0].predicted, "candidates": len(ranked)})
     st, pctx = ctx.settings, ctx.planning
     dead_angles: set = set()
-    no_path: dict = {}  # θ → joint paths not found there (the transit is what fails)
+    no_path: dict = {}  # θ → transits not found there
     good: dict = dict(prefer or {})  # θ → placement that planned before (tried first)
     errors: Counter = Counter()
     examples: dict = {}
@@ -338,43 +374,62 @@ def choose(ctx: InspectionContext, leaf_id: int, mode: str = "auto", *,
         if time.process_time() - c0 > st.time_budget_s or planned >= st.candidates_planned:
             errors["planning budget spent"] += 1
             break
-        if round(c.theta, 6) in dead_angles:
+        th = round(c.theta, 6)
+        if th in dead_angles:
             continue
         T = ctx.set_angle(c.theta)
         lw = leaf.transformed(T)
-        places = placements_for(ctx, leaf, mode, c.kind)
-        pl0 = good.get(round(c.theta, 6))
+        places = placements_for(ctx, lw, mode, c.kind, c.theta)
+        cache = ctx.reach_caches.setdefault((int(leaf_id), th), ReachCache())
+        pl0 = good.get(th)
         if pl0 is not None:
             places = [pl0] + [p for p in places if p != pl0]
-        # one manipulation per placement (d depends on the lever at the placement)
-        planned += 1
-        no_path_before = errors["NoPathError"]
-        plan = None
-        reach_errors = 0
-        tried = 0
-        for pl in places:
-            if tried >= st.max_placements or errors["NoPathError"] - no_path_before >= 2:
+        if avoid:
+            places = [p for p in places if (th, p) not in avoid]
+        if c.path == "arc":  # the ring this near the (estimated) hinge: it would barely turn
+            places = [p for p in places if lw.lever(p.offset) >= MIN_LEVER * lw.length]
+        if not places:
+            errors["no free tool pose"] += 1
+            dead_angles.add(th)
+            continue
+        # the ring's sweep for this β (no IK): placements whose press the tool alone could
+        # not make cost nothing more, and do not count against the budget
+        free = []
+        toward = lw.centre - pctx.shoulder()
+        toward[2] = 0.0
+        touch = target_contacts(pctx.scene, lw)
+        for pl in places[:st.sweep_checks]:
+            if len(free) >= st.max_placements:
                 break
-            if c.path == "arc" and lw.lever(pl.offset) < MIN_LEVER * lw.length:
-                continue  # the ring this near the (estimated) hinge: the leaf would barely turn
+            if pl in cache.failed:
+                continue
             m = manipulation_for(c, lw, pl)
             try:
+                press_tool_check(pctx, contact_pose(lw, pl, toward), m, lw, pl.offset, touch)
+            except PlanningError as e:
+                errors["ring sweep blocked"] += 1
+                examples.setdefault("ring sweep blocked", str(e)[:200])
+                continue
+            free.append((pl, m))
+        if not free:
+            continue
+        planned += 1
+        plan = None
+        no_path_before = errors["NoPathError"]
+        for pl, m in free:
+            try:
                 plan, pl_used = plan_primitives(pctx, lw, [pl], m, ctx.q_park, ctx.q_park,
-                                                meta={"mode": mode, "theta_rad": c.theta})
+                                                meta={"mode": mode, "theta_rad": c.theta},
+                                                cache=cache)
                 break
             except PlanningError as e:
                 name = type(e).__name__
-                if name != "GoalInCollisionError" or "ring would touch" not in str(e):
-                    tried += 1
-                if name in ("GoalInCollisionError", "UnreachableError"):
-                    reach_errors += 1
                 errors[name] += 1
                 examples.setdefault(name, str(e)[:200])
         if plan is None:
-            no_path[round(c.theta, 6)] = no_path.get(round(c.theta, 6), 0) + (
-                errors["NoPathError"] - no_path_before)
-            if reach_errors == len(places) or tried == 0 or no_path[round(c.theta, 6)] >= 2:
-                dead_angles.add(round(c.theta, 6))  # no placement reachable at this θ
+            no_path[th] = no_path.get(th, 0) + errors["NoPathError"] - no_path_before
+            if all(p in cache.failed for p in places) or no_path[th] >= 3:
+                dead_angles.add(th)  # nothing left that reaches at this θ (or no transit)
             continue
         good[round(c.theta, 6)] = pl_used
         params = InspectionParams(c.theta, pl_used, m, c.beta)

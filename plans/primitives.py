@@ -218,23 +218,31 @@ def hidden_side(leaf_W: LeafModel, T_cam_plant: np.ndarray) -> str:
 @dataclass(frozen=True)
 class ToolPlacement:
     """Where the ring meets the leaf: ``side`` below (lift) or above (push) the blade point
-    ``offset`` m along q_i from the centre; ring parallel to the blade, turned ``yaw`` about the
-    normal and tilted ``tilt`` about q_i; the transit ends ``standoff`` m off the blade."""
+    ``offset`` m along q_i and ``across`` m along normal × q_i from the centre; ring parallel to
+    the blade, tilted ``tilt`` about q_i; the transit ends ``standoff`` m off the blade.  The
+    handle comes in along ``heading`` (rad about the normal from +q_i, in the blade plane: π =
+    from beyond the tip, ±π/2 = from a side edge) or, ``heading`` None, from the arm's shoulder
+    turned by ``yaw``."""
 
     side: str
     offset: float = 0.0
     yaw: float = 0.0
     tilt: float = 0.0
     standoff: float = 0.05
+    across: float = 0.0
+    heading: float | None = None
 
     def to_json(self) -> dict:
         return {"side": self.side, "offset_m": self.offset, "yaw_rad": self.yaw,
-                "tilt_rad": self.tilt, "standoff_m": self.standoff}
+                "tilt_rad": self.tilt, "standoff_m": self.standoff, "across_m": self.across,
+                "heading_rad": self.heading}
 
     @classmethod
     def from_json(cls, d: dict) -> ToolPlacement:
+        h = d.get("heading_rad")
         return cls(d["side"], float(d["offset_m"]), float(d["yaw_rad"]), float(d["tilt_rad"]),
-                   float(d["standoff_m"]))
+                   float(d["standoff_m"]), float(d.get("across_m", 0.0)),
+                   None if h is None else float(h))
 
 
 def placement_grid(leaf: LeafModel, side: str, *, offsets=(0.0, 0.15, -0.15, 0.3),
@@ -254,10 +262,220 @@ def placement_grid(leaf: LeafModel, side: str, *, offsets=(0.0, 0.15, -0.15, 0.3
     return out
 
 
+RING_CENTRE_RADIUS = 0.029  # m: the ring tube's centre line (inner 25 mm + tube 4 mm)
+TUBE_RADIUS, HANDLE_RADIUS = 0.004, 0.006  # m (config/robots/ring_tool.yaml)
+SUPPORT_MARGIN = 0.007  # m: ring contact this far inside the blade's outline counts as holding
+#                         it (the sim lets go within 3 mm of the tip/side edges; + the twin's
+#                         ~4 mm model error)
+
+
+def ring_support(leaf: LeafModel, offset: float, across: float = 0.0, *, side: str = "below",
+                 tilt: float = 0.0, heading: float | None = None,
+                 radius: float = RING_CENTRE_RADIUS,
+                 margin: float = SUPPORT_MARGIN, tol: float = 0.003,
+                 cell: float = 0.004) -> float:
+    """How well a ring centred ``offset`` along q_i and ``across`` sideways from the blade
+    centre holds the blade, in [0, 1] (0: it would hold it only by its tip or by one side edge,
+    where it slips off).
+
+    Why: a 5–8 cm blade is about as long as the ring (58 mm across its tube); centred, the tube
+    crosses the blade near its tip and base, and a blade drooping toward its tip is lifted by
+    the tip.  The blade's outline and heights come from the twin's points (a grid in the blade
+    plane); the tube points over the blade that meet it first (within ``tol``, the twin's
+    height error, of the first; the ring plane through the placement point, tilted by
+    ``tilt`` about q_i) must include one well inside the outline (``margin``), or rest on both
+    side edges away from the tip — the rule a ring holds a blade by.  With ``heading`` (the
+    handle's direction, as in :class:`ToolPlacement`) the handle counts too: it is 2 mm
+    thicker than the tube, so a handle run under the blade's tip lifts it by the tip."""
+    from scipy import ndimage
+
+    v_ax = np.cross(leaf.normal, leaf.axis)
+    P = np.asarray(leaf.points, float) - leaf.centre
+    U, V, W = P @ leaf.axis, P @ v_ax, P @ leaf.normal
+    if side == "above":
+        W = -W  # a push meets the highest blade points first
+    u0, v0 = U.min() - 2 * cell, V.min() - 2 * cell
+    nu = int(np.ceil((U.max() - u0) / cell)) + 3
+    nv = int(np.ceil((V.max() - v0) / cell)) + 3
+    iu, jv = ((U - u0) / cell).astype(int), ((V - v0) / cell).astype(int)
+    occ = np.zeros((nu, nv), bool)
+    occ[iu, jv] = True
+    low = np.full((nu, nv), np.inf)
+    np.minimum.at(low, (iu, jv), W)
+    occ = ndimage.binary_fill_holes(ndimage.binary_closing(occ, iterations=1))
+    if np.isinf(low[occ]).any():  # filled cells: the nearest measured height
+        idx = ndimage.distance_transform_edt(np.isinf(low), return_distances=False,
+                                             return_indices=True)
+        low = low[tuple(idx)]
+    inner = ndimage.binary_erosion(occ, iterations=max(1, int(round(margin / cell))))
+    k = np.linspace(0, 2 * np.pi, 64, endpoint=False)
+    du, dv = radius * np.cos(k), radius * np.sin(k)
+    lift = np.zeros(len(k))  # how far a tool point stands out of the tube's surface
+    if heading is not None:  # the handle: from the ring's outer edge back toward the flange
+        r = np.arange(radius + HANDLE_RADIUS - TUBE_RADIUS, radius + 0.125, cell)
+        du = np.r_[du, -r * np.cos(heading)]
+        dv = np.r_[dv, -r * np.sin(heading)]
+        lift = np.r_[lift, np.full(len(r), HANDLE_RADIUS - TUBE_RADIUS)]
+        k = np.r_[k, np.zeros(len(r))]
+    i = ((offset + du - u0) / cell).astype(int)
+    j = ((across + dv - v0) / cell).astype(int)
+    ok = (i >= 0) & (i < nu) & (j >= 0) & (j < nv)
+    on = np.zeros(len(k), bool)
+    on[ok] = occ[i[ok], j[ok]]
+    if not on.any():
+        return 0.0
+    ic, jc = np.clip(i, 0, nu - 1), np.clip(j, 0, nv - 1)
+    ring_w = (1.0 if side == "below" else -1.0) * dv * np.sin(tilt) + lift
+    gap = np.where(on, low[ic, jc] - ring_w, np.inf)
+    first = on & (gap <= gap.min() + tol)
+    interior = on & inner[ic, jc]
+    rows = np.arange(nu)[:, None]
+    u_last = np.where(occ, rows, -1).max(0)  # the tip: the last cell along q_i per column
+    front = u_last >= u_last.max() - int(round(0.25 * (U.max() - U.min()) / cell))
+    tip_zone = on & front[jc] & (ic >= u_last[jc] - int(round(margin / cell)))
+    if not (first & interior).any():
+        cols = np.arange(nv) * cell + v0 + cell / 2
+        mid = np.array([cols[r].mean() if r.any() else 0.0 for r in occ])[ic]
+        v = across + dv
+        if (first & tip_zone).any() or not ((first & (v > mid)).any()
+                                            and (first & (v < mid)).any()):
+            return 0.0
+    # the twin's blades are nearly flat where the true ones droop toward the tip and curl at
+    # the margins: a tube over the tip zone, or the handle run under the blade, is where a
+    # real blade meets the tool first — held less surely
+    handle_on = on & (lift > 0)
+    score = min(1.0, 0.25 + (interior & (lift == 0)).sum() / 16.0)
+    score -= 0.5 * bool(tip_zone.any()) + 0.5 * min(1.0, handle_on.sum() * cell / 0.02)
+    return float(max(score, 0.05))
+
+
+@dataclass
+class RankedPlacement:
+    placement: ToolPlacement
+    score: float
+    support: float
+    free: float  # m from the wrist (flange and forearm points) to the nearest plant point
+
+
+def placement_set(leaf: LeafModel, side: str, *,
+                  offsets=(0.0, -0.1, 0.1, -0.2, 0.2, -0.3, 0.3),
+                  across=(0.0, -0.2, 0.2), headings_deg=tuple(range(0, 360, 30)),
+                  tilts_deg=(0.0, 10.0, -10.0), standoffs=(0.03, 0.05, 0.015)
+                  ) -> list[ToolPlacement]:
+    """Ring poses under (or over) the blade: offsets along q_i and across it (fractions of the
+    length and of the width), the handle coming in from every side of the blade (``heading``,
+    the tip and the side edges included, not only from the shoulder), tilts about q_i and
+    stand-offs."""
+    if side not in ("below", "above"):
+        raise ValueError(f"side must be 'below' or 'above', got {side!r}")
+    v_ax = np.cross(leaf.normal, leaf.axis)
+    width = float(np.ptp((np.asarray(leaf.points) - leaf.centre) @ v_ax))
+    out = []
+    for so in standoffs:
+        for f in offsets:
+            for g in across:
+                for t in tilts_deg:
+                    for h in headings_deg:
+                        out.append(ToolPlacement(side, float(f) * leaf.length, 0.0,
+                                                 np.radians(t), float(so), float(g) * width,
+                                                 float(np.radians(h))))
+    return out
+
+
+def _plant_points_but(world: CollisionWorld, touch: frozenset) -> np.ndarray:
+    """Points on every plant obstacle the tool may not touch (stems sampled along their axes,
+    the pot's rim and wall) — for cheap distance scores."""
+    skip = {o for _, o in touch}
+    pts = [np.zeros((0, 3))]
+    for o in world.obstacles:
+        if not o.plant or o.name in skip:
+            continue
+        if o.points is not None:
+            pts.append(o.points)
+        else:
+            c, h = (o.lo + o.hi) / 2, (o.hi - o.lo) / 2
+            g = np.linspace(-1, 1, 5)
+            pts.append(c + np.stack(np.meshgrid(g, g, g), -1).reshape(-1, 3) * h)
+    return np.concatenate(pts)
+
+
+def rank_placements(ctx: PlanningContext, leaf_world: LeafModel, placements,
+                    touch: frozenset, manip: Manipulation | None = None
+                    ) -> list[RankedPlacement]:
+    """The placements whose tool alone is free at every pose of the sequence (contact, near,
+    stand-off, the slide-in, backed off; the press if ``manip`` is given), best first.
+
+    Score (cheap, no IK): how far the wrist stays from the plant (a handle coming in from the
+    blade's free side), how well the ring holds the blade (:func:`ring_support`), the handle
+    pointing away from the shoulder (reachable without wrapping the arm round), a mild
+    preference for the paper's pose (centre) and strong ones for no tilt and no sideways
+    offset (a ring tilted about q_i, or off the midline, touches one side edge first and the
+    blade slides off it)."""
+    from scipy.spatial import cKDTree
+
+    pts = _plant_points_but(ctx.local, touch)
+    tree = cKDTree(pts) if len(pts) else None
+    sh = ctx.shoulder()
+    T_fl = np.linalg.inv(ctx.scene.robot.tool["T_flange_tcp"])
+    support_cache: dict = {}
+    v_ax = np.cross(leaf_world.normal, leaf_world.axis)
+    width = max(float(np.ptp((np.asarray(leaf_world.points) - leaf_world.centre) @ v_ax)), 1e-3)
+    out = []
+    for pl in placements:
+        toward = leaf_world.centre - sh
+        toward[2] = 0.0
+        T_c = contact_pose(leaf_world, pl, toward)
+        T_near = offset_pose(T_c, pl.side, ctx.near)
+        T_std = offset_pose(T_c, pl.side, max(pl.standoff, ctx.near))
+        x = T_std[:3, 0]
+        local = [T_c, T_near, T_std]
+        for s in (0.25, 0.5, 0.75):  # along the slide-in from the shortest back-off
+            T = T_std.copy()
+            T[:3, 3] -= s * min(ctx.backoffs) * x
+            local.append(T)
+        if manip is not None:
+            local += manip.poses(leaf_world, T_c, pl.offset, n=3)
+        if any(tool_blocked(ctx, T, touch) for T in local):
+            continue
+        T_pre = T_std.copy()
+        T_pre[:3, 3] -= min(ctx.backoffs) * x
+        if tool_blocked(ctx, T_pre, far=True):
+            continue
+        v_ax0 = np.cross(leaf_world.normal, leaf_world.axis)
+        head = float(np.arctan2(x @ v_ax0, x @ leaf_world.axis))
+        key = (round(pl.offset, 5), round(pl.across, 5), pl.side, round(pl.tilt, 5),
+               round(head, 4))
+        if key not in support_cache:
+            support_cache[key] = ring_support(leaf_world, pl.offset, pl.across, side=pl.side,
+                                              tilt=pl.tilt, heading=head)
+        sup = support_cache[key]
+        wrist = []
+        for T in (T_c, T_std, T_pre):
+            F = T @ T_fl
+            wrist += [F[:3, 3], F[:3, 3] - 0.08 * x]
+        free = float(tree.query(np.array(wrist))[0].min()) if tree is not None else 1.0
+        d = x.copy()
+        d[2] = 0.0
+        tw = toward / max(np.linalg.norm(toward), 1e-9)
+        reach = float(d @ tw / max(np.linalg.norm(d), 1e-9))
+        score = (min(free, 0.08) / 0.08 + 1.0 * sup + 0.4 * reach
+                 - 0.3 * abs(pl.offset) / max(leaf_world.length, 1e-3)
+                 - 0.6 * abs(pl.tilt) / np.radians(10.0) - 3.0 * abs(pl.across) / width)
+        out.append(RankedPlacement(pl, float(score), sup, free))
+    out.sort(key=lambda r: (r.support <= 0, -r.score))  # held ones first, then by score
+    return out
+
+
 def contact_pose(leaf_world: LeafModel, placement: ToolPlacement, toward) -> np.ndarray:
-    """TCP pose with the ring's plane on the blade at the placement's point (world frame)."""
-    p = leaf_world.centre + placement.offset * leaf_world.axis
-    return leaf_tool_pose(p, leaf_world.normal, 0.0, toward, placement.yaw,
+    """TCP pose with the ring's plane on the blade at the placement's point (world frame);
+    ``toward`` (the shoulder-to-leaf direction) is used when the placement has no heading."""
+    v = np.cross(leaf_world.normal, leaf_world.axis)
+    p = leaf_world.centre + placement.offset * leaf_world.axis + placement.across * v
+    yaw = placement.yaw
+    if placement.heading is not None:
+        toward, yaw = np.cos(placement.heading) * leaf_world.axis + \
+            np.sin(placement.heading) * v, 0.0
+    return leaf_tool_pose(p, leaf_world.normal, 0.0, toward, yaw,
                           tilt=placement.tilt, tilt_axis=leaf_world.axis)
 
 
@@ -344,7 +562,14 @@ def paper_distance(length: float) -> float:
 # ---- plans --------------------------------------------------------------------------------------
 @dataclass
 class PlanningContext:
-    """The planner's pieces at the inspection site (world frame), built once."""
+    """The planner's pieces at the inspection site (world frame), built once.
+
+    Two clearances: the transit (park → backed off from the leaf) is planned in ``scene``
+    (the site's margin, 10 mm); the short straight moves at the target — slide in, press,
+    release, retreat — and the tool poses there are checked in ``near_scene``, the same
+    obstacles with a smaller margin (the twin's model error near the target, see
+    plans.inspection_policy.PolicySettings.near_clearance), the ring allowed on the target
+    blade and its petiole only.  Without ``near_scene`` everything uses ``scene``."""
 
     scene: CollisionWorld  # the planner's collision world (not the simulator's)
     planner: JointPlanner
@@ -355,6 +580,13 @@ class PlanningContext:
     near: float = 0.01  # m off the blade where the straight approach ends, before contact
     goal_tries: int = 6
     stats: dict = field(default_factory=dict)
+    near_scene: CollisionWorld | None = None
+    backoffs: tuple[float, ...] = (0.10, 0.06)  # m the transit ends back along the handle
+
+    @property
+    def local(self) -> CollisionWorld:
+        """The world of the moves at the target (``near_scene`` if given)."""
+        return self.near_scene if self.near_scene is not None else self.scene
 
     def shoulder(self) -> np.ndarray:
         return self.scene.robot.fk(np.zeros(7), "link_2_r")[:3, 3]
@@ -364,16 +596,45 @@ def _count(ctx: PlanningContext, key: str) -> None:
     ctx.stats[key] = ctx.stats.get(key, 0) + 1
 
 
-def tool_blocked(ctx: PlanningContext, T_tcp: np.ndarray, allowed=frozenset()) -> list:
-    """What the ring alone touches at ``T_tcp`` (cheap: no IK)."""
-    return ctx.scene.tool_collisions(T_tcp, allowed)
+def tool_blocked(ctx: PlanningContext, T_tcp: np.ndarray, allowed=frozenset(),
+                 far: bool = False) -> list:
+    """The first thing the ring alone touches at ``T_tcp`` (cheap: no IK), in the target's
+    world (or, ``far``, the transit's); [] when free."""
+    return (ctx.scene if far else ctx.local).tool_collisions(T_tcp, allowed, first=True)
 
 
-def reach_placement(ctx: PlanningContext, leaf_world: LeafModel, placement: ToolPlacement,
-                    q_start, touch: frozenset):
-    """(path to the near pose: joint waypoints + straight tool line, T_near, T_contact) for one
-    placement, or a typed PlanningError saying why not.  The transit ends backed off along the
-    handle (out of the canopy) and slides in along it, parallel to the blade, when it can."""
+@dataclass
+class Reach:
+    """How the arm gets to one placement: the transit's goal ``q_goal`` (backed off along the
+    handle), the straight line from there to just off the blade, the poses; ``joint`` (the
+    transit from ``q_start``) is planned last, only once the rest of the sequence works."""
+
+    placement: ToolPlacement
+    T_c: np.ndarray
+    T_near: np.ndarray
+    q_goal: np.ndarray
+    line: np.ndarray | None
+    q_start: np.ndarray | None = None
+    joint: object | None = None
+
+    @property
+    def q_near(self) -> np.ndarray:
+        return self.line[-1] if self.line is not None else self.q_goal
+
+
+@dataclass
+class ReachCache:
+    """Reaches (and failures) per placement for one plate angle: the transit, IK and slide-in
+    do not depend on the lift angle or φ, so candidates at the same θ share them."""
+
+    reach: dict = field(default_factory=dict)
+    failed: dict = field(default_factory=dict)
+
+
+def placement_poses(ctx: PlanningContext, leaf_world: LeafModel, placement: ToolPlacement,
+                    touch: frozenset) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(T_contact, T_near, T_standoff) of a placement, the ring alone checked free at each
+    (GoalInCollisionError naming what it would touch)."""
     toward = leaf_world.centre - ctx.shoulder()
     toward[2] = 0.0
     T_c = contact_pose(leaf_world, placement, toward)
@@ -386,52 +647,85 @@ def reach_placement(ctx: PlanningContext, leaf_world: LeafModel, placement: Tool
             _count(ctx, f"blocked_by_{hits[0].obstacle.split('#')[0]}")
             raise GoalInCollisionError(f"the ring would touch {hits[0].obstacle} ("
                                        f"{placement.side}, offset {placement.offset:.3f} m)")
-    step = ctx.planner.settings.step
-    q_std = goal_configuration(ctx.scene, ctx.ik, T_std, q_start, touch, ctx.goal_tries)
+    return T_c, T_near, T_std
+
+
+def reach_local(ctx: PlanningContext, leaf_world: LeafModel, placement: ToolPlacement,
+                q_seed, touch: frozenset) -> Reach:
+    """Everything of :class:`Reach` except the transit, or a typed PlanningError.  Cheap
+    checks first: the tool alone at every pose, then IK, then the straight lines."""
+    T_c, T_near, T_std = placement_poses(ctx, leaf_world, placement, touch)
+    local, step = ctx.local, ctx.planner.settings.step
+    q_std = goal_configuration(local, ctx.ik, T_std, q_seed, touch, ctx.goal_tries)
     line_in = None
-    for back in (0.08, 0.05):
+    for back in ctx.backoffs:
         T_pre = T_std.copy()
         T_pre[:3, 3] -= back * T_std[:3, 0]
-        if tool_blocked(ctx, T_pre):
+        if tool_blocked(ctx, T_pre, far=True):
             continue
         try:
             q_pre = ctx.ik.solve(T_pre, q_std, restarts=4,
                                  accept=lambda q: ctx.scene.is_valid(q)).q
-            line_in = cartesian_path(ctx.scene, ctx.ik, q_pre, T_std, allowed=touch,
+            line_in = cartesian_path(local, ctx.ik, q_pre, T_std, allowed=touch,
                                      check_step=step)
             break
         except PlanningError:
             continue
     if line_in is None and not ctx.scene.is_valid(q_std):
-        raise GoalInCollisionError("the stand-off pose touches the target leaf and no straight "
-                                   "line slides in to it")
+        raise GoalInCollisionError("the stand-off pose is within the transit's clearance and "
+                                   "no straight line slides in to it")
     q_goal = line_in[0] if line_in is not None else q_std
-    joint = ctx.planner.plan(q_start, q_goal)
     if placement.standoff > ctx.near + 1e-4:
         q_from = line_in[-1] if line_in is not None else q_std
-        near = cartesian_path(ctx.scene, ctx.ik, q_from, T_near, allowed=touch, check_step=step)
+        near = cartesian_path(local, ctx.ik, q_from, T_near, allowed=touch, check_step=step)
         line = near if line_in is None else np.vstack([line_in, near[1:]])
     else:
         line = line_in
-    return joint, line, T_near, T_c
+    return Reach(placement, T_c, T_near, np.asarray(q_goal, float), line)
+
+
+def reach_placement(ctx: PlanningContext, leaf_world: LeafModel, placement: ToolPlacement,
+                    q_start, touch: frozenset):
+    """(transit path, straight tool line to the near pose, T_near, T_contact) for one
+    placement, or a typed PlanningError saying why not.  The transit ends backed off along the
+    handle (out of the canopy) and slides in along it, parallel to the blade, when it can."""
+    r = reach_local(ctx, leaf_world, placement, q_start, touch)
+    joint = ctx.planner.plan(q_start, r.q_goal)
+    return joint, r.line, r.T_near, r.T_c
+
+
+def press_tool_check(ctx: PlanningContext, T_c, manip: Manipulation, leaf_world: LeafModel,
+                     offset: float, touch: frozenset) -> list[np.ndarray]:
+    """The manipulation's TCP poses, the ring alone checked at each (no IK for a press it
+    cannot make); CartesianPathError naming what it would touch."""
+    poses = manip.poses(leaf_world, T_c, offset)
+    for T in poses:
+        hits = tool_blocked(ctx, T, touch)
+        if hits:
+            _count(ctx, "press_tool_blocked")
+            raise CartesianPathError(f"the ring would touch {hits[0].obstacle} during the "
+                                     f"{manip.kind}")
+    return poses
 
 
 def press_path(ctx: PlanningContext, q_near, T_c, manip: Manipulation, leaf_world: LeafModel,
                offset: float, touch: frozenset) -> np.ndarray:
     """Joint waypoints: near → contact → the manipulation's poses, touching the target only."""
-    parts = [cartesian_path(ctx.scene, ctx.ik, q_near, T_c, allowed=touch,
-                            check_step=ctx.planner.settings.step)]
-    for T in manip.poses(leaf_world, T_c, offset):
-        parts.append(cartesian_path(ctx.scene, ctx.ik, parts[-1][-1], T, allowed=touch,
-                                    check_step=ctx.planner.settings.step)[1:])
+    poses = press_tool_check(ctx, T_c, manip, leaf_world, offset, touch)
+    local, step = ctx.local, ctx.planner.settings.step
+    parts = [cartesian_path(local, ctx.ik, q_near, T_c, allowed=touch, check_step=step)]
+    for T in poses:
+        parts.append(cartesian_path(local, ctx.ik, parts[-1][-1], T, allowed=touch,
+                                    check_step=step)[1:])
     return np.vstack(parts)
 
 
 def build_plan(ctx: PlanningContext, leaf_world: LeafModel, joint, line, press: np.ndarray,
                touch: frozenset, manip: Manipulation, q_park, meta: dict) -> Plan:
     """Transit → approach → lift/push → release → retreat → park, every segment timed and its
-    timed trajectory re-checked under its own contact rule.  The way back is the way in
-    reversed (already checked); park is planned if it differs from the start."""
+    timed trajectory re-checked under its own contact rule and clearance (the joint moves in
+    the transit's world, the straight ones at the target in its own).  The way back is the
+    way in reversed (already checked); park is planned if it differs from the start."""
     way_in = joint.waypoints
     release = press[::-1].copy()
     retreat = None if line is None else line[::-1].copy()
@@ -439,26 +733,29 @@ def build_plan(ctx: PlanningContext, leaf_world: LeafModel, joint, line, press: 
     if not np.allclose(back[-1], q_park, atol=1e-6):
         back = ctx.planner.plan(back[0], q_park).waypoints
     press_name, release_name = ("lift", "lower") if manip.kind == "lift" else ("push", "release")
-    pieces = [("transit", "joint", frozenset(), way_in)]
+    far, local = ctx.scene, ctx.local
+    pieces = [("transit", "joint", frozenset(), way_in, far)]
     if line is not None:  # sliding in under/over the blade may brush the target leaf
-        pieces.append(("approach", "cartesian", touch, line))
-    pieces += [(press_name, "cartesian", touch, press),
-               (release_name, "cartesian", touch, release)]
+        pieces.append(("approach", "cartesian", touch, line, local))
+    pieces += [(press_name, "cartesian", touch, press, local),
+               (release_name, "cartesian", touch, release, local)]
     if retreat is not None:
-        pieces.append(("retreat", "cartesian", touch, retreat))
-    pieces.append(("park", "joint", frozenset(), back))
+        pieces.append(("retreat", "cartesian", touch, retreat, local))
+    pieces.append(("park", "joint", frozenset(), back, far))
     pts = ctx.scene.plant_points()
     segs = []
-    for name, kind, allowed, path in pieces:
+    for name, kind, allowed, path, world in pieces:
         if len(path) < 2 or np.allclose(path[0], path[-1], atol=1e-9) and len(path) == 2:
             continue
-        traj = timed_and_checked(ctx.scene, path, ctx.limits, allowed, pts, ctx.timing,
+        traj = timed_and_checked(world, path, ctx.limits, allowed, pts, ctx.timing,
                                  ctx.planner.settings.step)
         segs.append(PlanSegment(name, kind, allowed, path, traj,
                                 checks={"collision_free_step_m": ctx.planner.settings.step,
-                                        "limits": True}))
+                                        "clearance_m": world.clearance, "limits": True}))
     return Plan(ctx.scene.robot.joint_names, segs, ctx.limits, world_digest(ctx.scene),
-                checks={"planner": joint.planner, "planning_time_s": joint.planning_time},
+                checks={"planner": joint.planner, "planning_time_s": joint.planning_time,
+                        "transit_clearance_m": far.clearance,
+                        "at_target_clearance_m": local.clearance},
                 meta=meta)
 
 
@@ -474,35 +771,75 @@ def target_contacts(world: CollisionWorld, leaf: LeafModel) -> frozenset:
 
 def plan_primitives(ctx: PlanningContext, leaf_world: LeafModel, placements, manip: Manipulation,
                     q_start, q_park, *, meta: dict | None = None,
-                    max_placements: int | None = None) -> tuple[Plan, ToolPlacement]:
+                    max_placements: int | None = None,
+                    cache: ReachCache | None = None) -> tuple[Plan, ToolPlacement]:
     """The first placement (in the given order) from which the whole sequence plans.
 
-    Raises the most telling PlanningError when none does (no free goal, no path, a straight
-    line blocked)."""
+    Per placement, cheapest first: the tool alone, IK, the straight lines in, the press; the
+    joint-space transit last.  ``cache`` (one per plate angle) keeps reaches and failures
+    between calls.  Raises the most telling PlanningError when none plans (no free goal, no
+    path, a straight line blocked)."""
     touch = target_contacts(ctx.scene, leaf_world)
+    q_start = np.asarray(q_start, float)
     errors: list[PlanningError] = []
     tried = 0
     for pl in placements:
         if max_placements is not None and tried >= max_placements:
             break
-        try:
-            joint, line, T_near, T_c = reach_placement(ctx, leaf_world, pl, q_start, touch)
-        except GoalInCollisionError as e:
-            errors.append(e)
+        if cache is not None and pl in cache.failed:
+            errors.append(cache.failed[pl])
             continue
-        except (UnreachableError, NoPathError, CartesianPathError, PlanningError) as e:
-            tried += 1
+        r = cache.reach.get(pl) if cache is not None else None
+        try:  # the cheapest checks first: the ring alone at the placement and in its sweep
+            T_c = placement_poses(ctx, leaf_world, pl, touch)[0]
+            press_tool_check(ctx, T_c, manip, leaf_world, pl.offset, touch)
+        except PlanningError as e:
             errors.append(e)
+            if cache is not None and isinstance(e, GoalInCollisionError):
+                cache.failed[pl] = e
             continue
+        if r is None:
+            try:
+                r = reach_local(ctx, leaf_world, pl, q_start, touch)
+            except GoalInCollisionError as e:
+                errors.append(e)
+                if cache is not None:
+                    cache.failed[pl] = e
+                if "ring would touch" not in str(e):
+                    tried += 1
+                continue
+            except PlanningError as e:
+                tried += 1
+                errors.append(e)
+                if cache is not None:
+                    cache.failed[pl] = e
+                continue
+            if cache is not None:
+                cache.reach[pl] = r
         tried += 1
-        q_near = (line[-1] if line is not None else joint.waypoints[-1])
         try:
-            press = press_path(ctx, q_near, T_c, manip, leaf_world, pl.offset, touch)
-            m = dict(meta or {}, leaf_id=int(leaf_world.leaf_id), side=pl.side,
-                     placement=pl.to_json(), manipulation=manip.to_json())
-            return build_plan(ctx, leaf_world, joint, line, press, touch, manip, q_park, m), pl
+            press = press_path(ctx, r.q_near, r.T_c, manip, leaf_world, pl.offset, touch)
         except PlanningError as e:
             _count(ctx, "press_failed")
+            errors.append(e)
+            continue
+        if r.joint is None or r.q_start is None or not np.allclose(r.q_start, q_start):
+            try:
+                r.joint, r.q_start = ctx.planner.plan(q_start, r.q_goal), q_start
+            except PlanningError as e:
+                _count(ctx, "transit_failed")
+                errors.append(e)
+                if cache is not None:
+                    cache.failed[pl] = e
+                    cache.reach.pop(pl, None)
+                continue
+        try:
+            m = dict(meta or {}, leaf_id=int(leaf_world.leaf_id), side=pl.side,
+                     placement=pl.to_json(), manipulation=manip.to_json())
+            return build_plan(ctx, leaf_world, r.joint, r.line, press, touch, manip, q_park,
+                              m), pl
+        except PlanningError as e:
+            _count(ctx, "timing_failed")
             errors.append(e)
     if not errors:
         raise GoalInCollisionError("no tool placement to try")

@@ -12,6 +12,7 @@ from test_inspection_fixtures import (
 )
 
 from drivers.interfaces import Contact, ContactDetected, SafetyViolation
+from plans import primitives as P
 from plans.inspection_loop import InspectionStateError, LeafInspection
 from plans.inspection_policy import InspectionContext, PolicySettings
 
@@ -94,6 +95,10 @@ def test_closed_loop_retries_below_threshold_and_parks_between(ctx_factory, home
     # resumable: the state goes through JSON and back, plan and all
     back = LeafInspection.from_json(ctx, json.loads(json.dumps(out, default=float)))
     assert back.outcome == "observed" and len(back.history) == 2
+    # the first attempt fell short of its prediction: its (θ, placement) is not used again
+    th1 = round(out["history"][0]["params"]["theta_rad"], 6)
+    pl1 = P.ToolPlacement.from_json(out["history"][0]["params"]["placement"])
+    assert (th1, pl1) in li._avoid and back._avoid == li._avoid
     np.testing.assert_allclose(back.choice.plan.segments[0].trajectory.positions,
                                li.choice.plan.segments[0].trajectory.positions)
 

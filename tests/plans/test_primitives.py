@@ -160,3 +160,42 @@ def test_hinge_hypotheses_follow_the_petiole_chain_to_the_stem():
     np.testing.assert_allclose(lf.hinge, [0, 0, 0.12])
     np.testing.assert_allclose(lf.with_hinge(1).hinge, [0, 0, 0.15])
     np.testing.assert_allclose(lf.with_hinge(1).transformed(np.eye(4)).hinges[1], [0, 0, 0.15])
+
+
+def _flat_leaf(length=0.065, width=0.04, n=60):
+    """A flat elliptic blade in the xy plane, base at x = -length/2, q along +x."""
+    g = np.linspace(-1, 1, n)
+    X, Y = np.meshgrid(g * length / 2, g * width / 2)
+    keep = (X / (length / 2)) ** 2 + (Y / (width / 2)) ** 2 <= 1
+    pts = np.c_[X[keep], Y[keep], np.zeros(keep.sum())]
+    return P.LeafModel(1, np.zeros(3), np.array([0, 0, 1.0]), np.array([1.0, 0, 0]),
+                       np.array([-0.08, 0, 0]), length, pts)
+
+
+def test_ring_support_refuses_a_ring_crossing_the_tip_and_holds_one_toward_the_base():
+    from dataclasses import replace
+
+    lf = _flat_leaf()  # 6.5 cm: centred, the 58 mm ring crosses the blade at its tip and base
+    assert P.ring_support(lf, 0.0) == 0.0
+    assert P.ring_support(lf, -0.02) > 0.5  # one tube arc across the blade's middle
+    # the handle run under the blade from beyond the tip meets it there first
+    assert P.ring_support(lf, -0.015, heading=np.pi) < P.ring_support(lf, -0.015,
+                                                                       heading=np.pi / 2)
+    droop = lf.points.copy()  # the tip 10 mm down: the tube near it meets the tip first
+    droop[:, 2] -= 0.010 * np.clip(droop[:, 0] / 0.0325, 0, 1) ** 2
+    assert P.ring_support(replace(lf, points=droop), 0.005) == 0.0
+    assert P.ring_support(_flat_leaf(0.14, 0.09), 0.0) > 0.9  # the ring inside a large blade
+
+
+def test_placement_set_comes_in_from_every_side_and_heading_sets_the_handle():
+    lf = _flat_leaf()
+    pls = P.placement_set(lf, "below")
+    heads = {round(np.degrees(p.heading)) for p in pls}
+    assert {0, 90, 180, 270} <= heads and {p.across for p in pls} > {0.0}
+    pl = P.ToolPlacement("below", -0.01, heading=np.pi, across=0.005)
+    T = P.contact_pose(lf, pl, np.array([0.0, 1.0, 0]))  # toward is ignored with a heading
+    np.testing.assert_allclose(T[:3, 0], [-1, 0, 0], atol=1e-12)  # handle from beyond the tip
+    np.testing.assert_allclose(T[:3, 3], [-0.01, 0.005, 0], atol=1e-12)
+    assert P.ToolPlacement.from_json(pl.to_json()) == pl
+    old = {"side": "above", "offset_m": 0.0, "yaw_rad": 0.1, "tilt_rad": 0.0, "standoff_m": 0.05}
+    assert P.ToolPlacement.from_json(old) == P.ToolPlacement("above", 0.0, 0.1, 0.0, 0.05)
