@@ -29,6 +29,12 @@ MIN_COS = 0.2  # a surface tilted beyond ~78° to the leaf plane is counted at t
 PATH_WINDOW = 7  # points in the moving average that smooths graph paths
 MIN_DIAMETER_SHARE = 0.7  # base→tip shorter than this × the blade's geodesic diameter: the
 # base is not at the blade's end (cordate blades, base at the sinus: ≈ 0.8–0.95)
+# a petiole end this far behind the blade's base, in line with its midrib, ends where the
+# blade starts: its narrow base was read as tube (reconstructed surfaces); the gap is length
+BASE_GAP_MIN = 0.005  # m: two voxels; closer gaps are the voxel grid's (sampled: ≤ 3 mm)
+BASE_GAP_MAX = 0.03  # m: farther, the petiole end is not this blade's
+BASE_GAP_COS = 0.7  # the gap continues the midrib's first ~1 cm this well
+MIDRIB_START = 8  # path points (~1 cm) that give the midrib's direction at the base
 
 
 @dataclass
@@ -124,6 +130,17 @@ def _smooth_length(p: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(q, axis=0), axis=1).sum())
 
 
+def _base_gap(hint: np.ndarray, mid: np.ndarray) -> float:
+    """The distance from the petiole end ``hint`` to the midrib's first point ``mid[0]`` if
+    the petiole end lies behind the base, in line with the midrib (BASE_GAP_*); else 0."""
+    gap = float(np.linalg.norm(mid[0] - hint))
+    if not BASE_GAP_MIN < gap <= BASE_GAP_MAX:
+        return 0.0
+    ax = mid[min(len(mid) - 1, MIDRIB_START)] - mid[0]
+    cos = float((mid[0] - hint) @ ax) / max(gap * float(np.linalg.norm(ax)), 1e-12)
+    return gap if cos > BASE_GAP_COS else 0.0
+
+
 def measure_leaf(points: np.ndarray, base_hint: np.ndarray | None) -> LeafMeasure:
     """Measure one leaf from its points (m, in W); ``base_hint`` is where it joins its
     petiole or stem, if known (else the principal-axis end nearer the z axis)."""
@@ -179,6 +196,8 @@ def measure_leaf(points: np.ndarray, base_hint: np.ndarray | None) -> LeafMeasur
         tip = int(np.argmax(np.where(reach, d, -1)))
     mid = _path(pred, tip)
     length = _smooth_length(sm[mid])
+    if base_hint is not None:
+        length += _base_gap(np.asarray(base_hint, dtype=np.float64), sm[mid])
     dv, pv, src = dijkstra(g, directed=False, indices=mid, min_only=True,
                            return_predecessors=True)
     # side of the midrib: sign of the 2D cross product with the local midrib direction

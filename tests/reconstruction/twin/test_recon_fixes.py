@@ -1,5 +1,6 @@
-"""Reconstruction-surface failure cases: a blade whose petiole hint lies in its middle, a pot
-wall that fades out below its true bottom, a stem chain of one skeleton node."""
+"""Reconstruction-surface failure cases: a blade whose petiole hint lies in its middle, a blade
+whose narrow base was read as tube, a pot wall that fades out below its true bottom, a stem
+chain of one skeleton node."""
 
 import numpy as np
 
@@ -22,6 +23,18 @@ def test_a_base_hint_in_the_blade_middle_still_measures_the_whole_blade():
     m = measure_leaf(_blade(L, W), np.array([0.5 * L, 0.0, 0.0]))  # a tube touching mid-blade
     assert abs(m.length - L) < 0.004
     assert min(m.base[0], m.tip[0]) < 0.005 and max(m.base[0], m.tip[0]) > L - 0.005
+
+
+def test_a_petiole_end_behind_the_blade_in_line_adds_the_missing_base():
+    L, W = 0.08, 0.03
+    p = _blade(L, W)
+    cut = p[p[:, 0] > 0.012]  # the blade's narrow first 1.2 cm became tube
+    m = measure_leaf(cut, np.array([0.0, 0.0, 0.0]))  # the petiole ends where the blade starts
+    assert abs(m.length - L) < 0.004
+    side = measure_leaf(cut, np.array([0.014, 0.02, 0.0]))  # beside the base: not in line
+    assert side.length < L - 0.012 + 0.002  # the 2 cm gap is not added
+    near = measure_leaf(p, np.array([-0.002, 0.0, 0.0]))  # 2 mm: the voxel grid's gap
+    assert abs(near.length - L) < 0.004 and near.length < m.length + 0.001
 
 
 def _fading_pot(fade, seed=0):
