@@ -9,7 +9,7 @@ import torch
 from reconstruction.splats.hull import carve
 from reconstruction.splats.losses import masked_psnr, ssim_map
 from reconstruction.splats.model import Splats
-from reconstruction.splats.render import DEFAULT_RASTERIZE_MODE, render_view
+from reconstruction.splats.render import DEFAULT_EPS2D, DEFAULT_RASTERIZE_MODE, render_view
 
 FLOATER_TOLERANCE = 0.05  # share of views that may see background at a non-floater
 
@@ -31,7 +31,8 @@ def floater_mass(model: Splats, hull_views, dilate_px: int = 1,
             "floater_view_tolerance": tol}
 
 
-def score_view(model: Splats, v, sh_degree: int, backend: str = "cpu", eps2d: float = 0.3,
+def score_view(model: Splats, v, sh_degree: int, backend: str = "cpu",
+               eps2d: float = DEFAULT_EPS2D,
                rasterize_mode: str = DEFAULT_RASTERIZE_MODE) -> dict:
     with torch.no_grad():
         rgb, alpha, _ = render_view(model.tensors(), v.viewmat, v.K, v.width, v.height,
@@ -57,7 +58,7 @@ def score_view(model: Splats, v, sh_degree: int, backend: str = "cpu", eps2d: fl
 
 
 def evaluate(model: Splats, test_views, hull_views, *, sh_degree: int,
-             backend: str = "cpu", eps2d: float = 0.3,
+             backend: str = "cpu", eps2d: float = DEFAULT_EPS2D,
              rasterize_mode: str = DEFAULT_RASTERIZE_MODE) -> dict:
     """Mean scores over ``test_views``; floaters against the hull of ``hull_views`` (None:
     not scored)."""

@@ -10,13 +10,36 @@ per-tile cap and no early stop, so it equals the textbook sum. The backward pass
 out by hand (:class:`_Composite`): autograd through the same ops spent most of its time
 materialising zero gradients of per-pair slices (measured: 30k Gaussians at 320×180, 467k
 pairs, forward+backward 2.5 s with autograd, 80 ms hand-written, one idle-ish machine).
+
+When numba is installed, :func:`composite` hands the compositing to :mod:`raster_numba`
+instead: the same maths as compiled loops over the depth-sorted Gaussians, with no pair list
+(measured with 40k trained Gaussians on pepper-1, one thread, one training step including
+loss and projection: 640×360, 2.8M pairs, 824 → 214 ms CPU; 320×180, 0.85M pairs,
+243 → 114 ms). This module's pair list stays as the pure-torch fallback and as
+:func:`pixel_pairs` for callers that want the pairs themselves.
 """
 
 from __future__ import annotations
 
+import importlib.util
+
 import torch
 
 from reconstruction.splats.project import ALPHA_MAX, Projected
+
+KERNELS = ("auto", "numba", "torch")
+DEFAULT_KERNEL = "auto"  # what composite() uses when not told
+
+
+def resolve_kernel(name: str) -> str:
+    """'auto' → the compiled loops of :mod:`raster_numba` when numba is installed, else the
+    pure-torch pair list of this module."""
+    if name not in KERNELS:
+        raise ValueError(f"unknown CPU kernel {name!r}; choose one of {', '.join(KERNELS)}")
+    have = importlib.util.find_spec("numba") is not None
+    if name == "numba" and not have:
+        raise ValueError("CPU kernel 'numba' needs the numba package (pip install numba)")
+    return ("numba" if have else "torch") if name == "auto" else name
 
 
 def pixel_pairs(pr: Projected, width: int, height: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -124,15 +147,27 @@ class _Composite(torch.autograd.Function):
 
 
 def composite(pr: Projected, colors: torch.Tensor, width: int, height: int,
-              background: torch.Tensor | None = None
+              background: torch.Tensor | None = None, kernel: str | None = None
               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, int]:
     """Render ``pr`` with per-Gaussian ``colors`` [M, D] → (image [H, W, D], alpha [H, W, 1],
-    accumulated depth Σ w·z [H, W, 1], number of pairs)."""
+    accumulated depth Σ w·z [H, W, 1], number of pairs). ``kernel``: see
+    :func:`resolve_kernel` (None: ``DEFAULT_KERNEL``)."""
     order = torch.argsort(pr.depths.detach(), stable=True)
     pr_s = Projected(pr.ids[order], pr.means2d[order], pr.conics[order], pr.depths[order],
                      pr.opacities[order], pr.extents[order], pr.radii[order])
     colors = colors[order]
     D = colors.shape[1]
+    if resolve_kernel(kernel or DEFAULT_KERNEL) == "numba":
+        from reconstruction.splats.raster_numba import CompositeNumba
+
+        info: dict = {}
+        out = CompositeNumba.apply(pr_s.means2d, pr_s.conics, pr_s.opacities, colors,
+                                   pr_s.depths, pr_s.extents, width, height, info)
+        out = out.reshape(height, width, D + 2)
+        img, acc, dep = out[..., :D], out[..., D:D + 1], out[..., D + 1:]
+        if background is not None:
+            img = img + (1.0 - acc) * background.to(img.dtype)
+        return img, acc, dep, info["n_pairs"]
     gid, pix = pixel_pairs(pr_s, width, height)
     if len(gid):
         out = _Composite.apply(pr_s.means2d, pr_s.conics, pr_s.opacities, colors,

@@ -1,6 +1,7 @@
 """The one rasterization entry point, after ``gsplat.rasterization``, with two backends.
 
-``cpu`` is ours (``project`` + ``raster_cpu``, any device torch runs on, float32 or float64);
+``cpu`` is ours (``project`` + ``raster_cpu``, compositing in compiled loops of
+``raster_numba`` when numba is installed, else in torch; float32 or float64);
 ``gsplat`` is the CUDA library (optional extra ``gpu``), imported only when asked for.
 ``auto`` picks gsplat when CUDA and gsplat are both present, else cpu.
 

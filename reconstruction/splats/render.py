@@ -10,11 +10,16 @@ from reconstruction.splats.rasterize import rasterization
 # way it was fitted: "antialiased" (measured on pepper-1 at 320×180, 1500 iterations: held-out
 # alpha IoU 0.913 against 0.869 classic, in-mask PSNR 32.4 against 31.5 dB)
 DEFAULT_RASTERIZE_MODE = "antialiased"
+# the screen-space blur (px²) the trainer fits with by default (TrainConfig.eps2d): 0.1 rather
+# than 3DGS's 0.3, which at 640×360 spreads every splat over σ ≈ 0.55 px and fattens the
+# silhouettes of thin leaves (pepper-1, 1500 its at 640×360, alpha weight 50: held-out alpha
+# IoU 0.958 with 0.1, 0.943 with 0.3; weight 20: 0.955 vs 0.940)
+DEFAULT_EPS2D = 0.1
 
 
 def render_view(params, viewmat: torch.Tensor, K: torch.Tensor, width: int, height: int, *,
                 sh_degree: int, background: torch.Tensor | None = None,
-                backend: str = "cpu", eps2d: float = 0.3,
+                backend: str = "cpu", eps2d: float = DEFAULT_EPS2D,
                 rasterize_mode: str = DEFAULT_RASTERIZE_MODE):
     """``params``: a dict of raw tensors (or a :class:`Splats`) → (rgb [H,W,3], alpha [H,W,1],
     meta)."""

@@ -24,7 +24,7 @@ from reconstruction.splats.hull import point_colours, visual_hull
 from reconstruction.splats.losses import masked_l1, masked_psnr, ssim_map
 from reconstruction.splats.model import PARAM_NAMES, Splats, init_splats
 from reconstruction.splats.rasterize import RASTERIZE_MODES, resolve_backend
-from reconstruction.splats.render import DEFAULT_RASTERIZE_MODE, render_view
+from reconstruction.splats.render import DEFAULT_EPS2D, DEFAULT_RASTERIZE_MODE, render_view
 from reconstruction.splats.strategy import DefaultStrategy, StrategyConfig
 from reconstruction.splats.visibility import prune_unseen
 
@@ -32,15 +32,21 @@ from reconstruction.splats.visibility import prune_unseen
 @dataclass
 class TrainConfig:
     iterations: int = 1500
-    downscale: int = 2  # train at 1/downscale of the capture resolution
+    # train at 1/downscale of the capture resolution. 1: the capture's own (pepper-1 640×360,
+    # 1500 its: held-out alpha IoU 0.958 with the alpha weight and eps2d below; at 320×180 the
+    # silhouettes of 1-px blades cannot be matched to the half pixel the IoU asks for, 0.914)
+    downscale: int = 1
     sh_degree: int = 1
     sh_degree_every: int = 500  # raise the active SH degree every this many steps
     ssim_weight: float = 0.2
     # weight of the alpha loss (a mean over the whole image, where the plant fills ~5 %);
-    # 0 disables it (the ablation)
-    alpha_weight: float = 20.0
+    # 0 disables it (the ablation). 50 rather than 20 against the one-sided fringe of false-
+    # positive alpha along leaf edges (pepper-1, 640×360, eps2d 0.1: held-out IoU 0.958 vs
+    # 0.955, in-mask PSNR 31.4 vs 32.2 dB — a margin on the IoU target for 0.7 dB)
+    alpha_weight: float = 50.0
     random_background: bool = True
-    eps2d: float = 0.3  # screen-space blur (px²) added to every splat, as gsplat's eps2d
+    # screen-space blur (px²) added to every splat, as gsplat's eps2d (render.DEFAULT_EPS2D)
+    eps2d: float = DEFAULT_EPS2D
     # "antialiased": the blur keeps each splat's integrated opacity (gsplat's mode of that name);
     # "classic" lets it fatten thin leaves (held-out alpha IoU 0.869 vs 0.913, see render.py)
     rasterize_mode: str = DEFAULT_RASTERIZE_MODE

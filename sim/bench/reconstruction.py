@@ -104,10 +104,15 @@ def time_rasterizer(views, n_gaussians: int = 50_000, ref_pixels: int = 24, seed
 
 def side_by_side(views, models: dict, sh_degree: int, path: Path, index: int = 0,
                  rasterize_mode: str = "antialiased") -> Path:
-    """Held-out view: truth | each model, upright (the ZEDs stand on their side), cropped."""
+    """Held-out view: truth | each model, upright (the ZEDs stand on their side), cropped to
+    the plant's box (with a margin where floaters show) so the picture stays small."""
     from reconstruction.splats.render import render_view
 
     v = views[index]
+    ys, xs = np.nonzero(v.coverage.numpy() > 0)
+    pad = max(v.width, v.height) // 16
+    box = (slice(max(0, ys.min() - pad), min(v.height, ys.max() + pad + 1)),
+           slice(max(0, xs.min() - pad), min(v.width, xs.max() + pad + 1)))
     panes = [("capture (held out)", v.image.numpy())]
     for name, m in models.items():
         with torch.no_grad():
@@ -116,7 +121,7 @@ def side_by_side(views, models: dict, sh_degree: int, path: Path, index: int = 0
         panes.append((name, rgb.clamp(0, 1).numpy()))
     out = []
     for name, img in panes:
-        up = np.ascontiguousarray(np.rot90((img * 255 + 0.5).astype(np.uint8), 1))
+        up = np.ascontiguousarray(np.rot90((img[box] * 255 + 0.5).astype(np.uint8), 1))
         up = cv2.copyMakeBorder(up, 22, 0, 0, 4, cv2.BORDER_CONSTANT, value=(255, 255, 255))
         cv2.putText(up, name, (4, 15), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (0, 0, 0), 1,
                     cv2.LINE_AA)
@@ -134,6 +139,7 @@ def run(station_cfg: dict, *, plant: str = "pepper-1", capture: Path | None = No
         train_limit_s: float | None = WALL_TARGET_S - 40) -> dict:
     from reconstruction.splats.data import load_views, split_views
     from reconstruction.splats.ply import read_ply
+    from reconstruction.splats.raster_cpu import resolve_kernel
     from reconstruction.splats.train import TrainConfig, load_checkpoint, reconstruct
 
     tmp = Path(tempfile.mkdtemp(prefix="bench-reconstruction-"))
@@ -185,7 +191,12 @@ def run(station_cfg: dict, *, plant: str = "pepper-1", capture: Path | None = No
                 "resolution": res, "start_resolution": res0,
                 "capture_resolution": [views[0].width * cfg.downscale,
                                        views[0].height * cfg.downscale],
-                "torch_threads": cfg.threads, "config": asdict(cfg),
+                "scored_at": f"{res[0]}×{res[1]}" + (
+                    " (the capture's own resolution: truth is the binary mask)"
+                    if res == [views[0].width * cfg.downscale, views[0].height * cfg.downscale]
+                    else ""),
+                "torch_threads": cfg.threads, "cpu_kernel": resolve_kernel("auto"),
+                "config": asdict(cfg),
                 "train_time_limit_s": train_limit_s,
                 "iou_definition": "alpha > 0.5 vs mask coverage > 0.5 at the scored resolution "
                                   "(coverage: the undistorted binary mask area-averaged to it; "

@@ -15,7 +15,7 @@ def register(sub) -> None:
     r.add_argument("--iterations", type=int, default=None)
     r.add_argument("--backend", choices=("auto", "cpu", "gsplat"), default="auto")
     r.add_argument("--downscale", type=int, default=None,
-                   help="train at 1/N of the capture resolution (default 2)")
+                   help="train at 1/N of the capture resolution (default 1: its own)")
     r.add_argument("--alpha-weight", type=float, default=None,
                    help="weight of the alpha loss (0 turns it off)")
     r.add_argument("--sh-degree", type=int, default=None)

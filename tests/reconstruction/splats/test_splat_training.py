@@ -62,7 +62,7 @@ def capture(tmp_path_factory):
         with torch.no_grad():
             rgb, a, _ = render_view(truth, V, Kt, W, H, sh_degree=0,
                                     background=torch.tensor([0.9, 0.9, 0.9]),
-                                    rasterize_mode="classic")
+                                    rasterize_mode="classic", eps2d=0.3)
         img = (rgb.clamp(0, 1).numpy() * 255 + 0.5).astype(np.uint8)
         frames.append(CaptureFrame(img, K, T, mask=a[..., 0].numpy() > 0.5, name=f"v{i:02d}"))
     root = tmp_path_factory.mktemp("cap")
@@ -73,6 +73,7 @@ def capture(tmp_path_factory):
 def _cfg(**kw):
     base = dict(iterations=120, downscale=1, sh_degree=1, sh_degree_every=60,
                 init_gaussians=400, hull_voxel=0.006, backend="cpu", alpha_weight=1.0,
+                eps2d=0.3,  # the blur the synthetic truth is rendered with
                 strategy=StrategyConfig(refine_start=40, refine_stop=100, refine_every=20,
                                         reset_every=10_000, max_gaussians=1500))
     base.update(kw)
