@@ -86,7 +86,8 @@ def capsule_obstacle(name: str, a, b, radius: float, kind: str = "stem",
                     np.minimum(a, b) - radius, np.maximum(a, b) + radius, plant)
 
 
-def mesh_obstacle(name: str, vertices, faces, kind: str = "leaf", plant: bool = True) -> Obstacle:
+def mesh_bvh(name: str, vertices, faces) -> tuple[fcl.BVHModel, np.ndarray]:
+    """An FCL BVH of a triangle mesh, and its vertices as float64 (n, 3)."""
     v = np.ascontiguousarray(np.asarray(vertices, dtype=np.float64).reshape(-1, 3))
     f = np.ascontiguousarray(np.asarray(faces, dtype=np.int64).reshape(-1, 3))
     if len(f) == 0:
@@ -95,6 +96,11 @@ def mesh_obstacle(name: str, vertices, faces, kind: str = "leaf", plant: bool = 
     m.beginModel(len(v), len(f))
     m.addSubModel(v, f)
     m.endModel()
+    return m, v
+
+
+def mesh_obstacle(name: str, vertices, faces, kind: str = "leaf", plant: bool = True) -> Obstacle:
+    m, v = mesh_bvh(name, vertices, faces)
     return Obstacle(name, kind, fcl.CollisionObject(m, fcl.Transform()), v.min(0), v.max(0), plant,
                     points=v)
 
@@ -213,14 +219,7 @@ class CollisionWorld:
                 v, f = np.asarray(lf.vertices, float), np.asarray(lf.faces)
             else:
                 v, f = leaf_surface_mesh(lf.points, max_edge=leaf_max_edge)
-            v = np.ascontiguousarray(np.asarray(v, np.float64).reshape(-1, 3))
-            f = np.ascontiguousarray(np.asarray(f, np.int64).reshape(-1, 3))
-            if len(f) == 0:
-                raise PlantModelError(f"{lf.name}: mesh has no triangles")
-            m = fcl.BVHModel()
-            m.beginModel(len(v), len(f))
-            m.addSubModel(v, f)
-            m.endModel()
+            m, v = mesh_bvh(lf.name, v, f)
             parts.append((lf.name, "leaf", m, None, v, 0.0))
         self._parts_cache = (key, plant, parts)
         return parts
