@@ -202,7 +202,7 @@ def run(station_cfg: dict, *, plant: str = "pepper-1", capture: Path | None = No
                                   "(coverage: the undistorted binary mask area-averaged to it; "
                                   "at the capture's own resolution it is the binary mask); "
                                   "pixels of detected ArUco prints are left out",
-                "note": "CPU shared with other jobs during the run: wall times are pessimistic"}
+                "note": _load_note(figures["with_alpha_loss"], cfg.threads)}
     r = figures["rasterizer"]
     c2s = figures["centre_to_surface"]
     sched = (f"{res0[0]}×{res0[1]} to step {main['fine_from'] - 1}, then {res[0]}×{res[1]}"
@@ -214,7 +214,7 @@ def run(station_cfg: dict, *, plant: str = "pepper-1", capture: Path | None = No
         ("iterations / Gaussians", f"{w['iterations']} / {w['gaussians']}"
                                    f" ({main.get('unseen_pruned', 0)} unseen pruned)"),
         ("wall time", f"{w['wall_seconds']:.0f} s (target ≤ {WALL_TARGET_S:.0f} s; "
-                      f"{w['cpu_seconds']:.0f} s of CPU: the machine was shared)"),
+                      f"{w['cpu_seconds']:.0f} s of CPU; {_load_note(w, cfg.threads)})"),
         ("held-out PSNR in mask", f"{w['psnr_in_mask']:.2f} dB at {res[0]}×{res[1]} "
                                   f"(target ≥ {PSNR_TARGET})"),
         ("held-out SSIM in mask", f"{w['ssim_in_mask']:.3f}"),
@@ -256,6 +256,14 @@ def _summary(m: dict) -> dict:
                                   "train_seconds", "iterations", "gaussians", "resolution")})
     out["unseen_pruned"] = m.get("unseen_pruned", 0)
     return out
+
+
+def _load_note(run: dict, threads: int) -> str:
+    """Whether the wall time was the machine's own: a run that got less CPU than its threads
+    could use (by more than 15 %) shared the machine with other jobs."""
+    if run["cpu_seconds"] < 0.85 * max(threads, 1) * run["wall_seconds"]:
+        return "CPU shared with other jobs during the run: the wall time is pessimistic"
+    return "the run had its CPU to itself"
 
 
 def register(benchsub, load_station_cfg) -> None:
