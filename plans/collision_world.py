@@ -86,6 +86,11 @@ def capsule_obstacle(name: str, a, b, radius: float, kind: str = "stem",
                     np.minimum(a, b) - radius, np.maximum(a, b) + radius, plant)
 
 
+def _box_corners(lo, hi) -> np.ndarray:
+    return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                     for z in (lo[2], hi[2])])
+
+
 def mesh_bvh(name: str, vertices, faces) -> tuple[fcl.BVHModel, np.ndarray]:
     """An FCL BVH of a triangle mesh, and its vertices as float64 (n, 3)."""
     v = np.ascontiguousarray(np.asarray(vertices, dtype=np.float64).reshape(-1, 3))
@@ -402,16 +407,18 @@ class CollisionWorld:
             return False
         return not self.collisions(q, allowed, first=True)
 
-    def plant_points(self) -> np.ndarray:
-        """World points on the plant model (leaf vertices, stem and pot boxes' corners)."""
+    def plant_points(self, skip=frozenset(), box_points=None) -> np.ndarray:
+        """World points on the plant model (leaf vertices, stem and pot boxes' corners).
+
+        ``skip``: obstacle names left out; ``box_points(lo, hi)``: the points standing for an
+        obstacle with none of its own (default: its box's eight corners).
+        """
         pts = [np.zeros((0, 3))]
         for o in self.obstacles:
-            if not o.plant:
+            if not o.plant or o.name in skip:
                 continue
             if o.points is not None:
                 pts.append(o.points)
             else:
-                lo, hi = o.lo, o.hi
-                pts.append(np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
-                                     for z in (lo[2], hi[2])]))
+                pts.append((box_points or _box_corners)(o.lo, o.hi))
         return np.concatenate(pts)

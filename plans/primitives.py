@@ -382,21 +382,17 @@ def placement_set(leaf: LeafModel, side: str, *,
     return out
 
 
+def _box_grid(lo, hi) -> np.ndarray:
+    """5 × 5 × 5 points through a stem's or the pot's box: denser than its corners, for
+    distance scores."""
+    c, h = (lo + hi) / 2, (hi - lo) / 2
+    g = np.linspace(-1, 1, 5)
+    return c + np.stack(np.meshgrid(g, g, g), -1).reshape(-1, 3) * h
+
+
 def _plant_points_but(world: CollisionWorld, touch: frozenset) -> np.ndarray:
-    """Points on every plant obstacle the tool may not touch (stems sampled along their axes,
-    the pot's rim and wall) — for cheap distance scores."""
-    skip = {o for _, o in touch}
-    pts = [np.zeros((0, 3))]
-    for o in world.obstacles:
-        if not o.plant or o.name in skip:
-            continue
-        if o.points is not None:
-            pts.append(o.points)
-        else:
-            c, h = (o.lo + o.hi) / 2, (o.hi - o.lo) / 2
-            g = np.linspace(-1, 1, 5)
-            pts.append(c + np.stack(np.meshgrid(g, g, g), -1).reshape(-1, 3) * h)
-    return np.concatenate(pts)
+    """Points on every plant obstacle the tool may not touch — for cheap distance scores."""
+    return world.plant_points(skip={o for _, o in touch}, box_points=_box_grid)
 
 
 def rank_placements(ctx: PlanningContext, leaf_world: LeafModel, placements,
