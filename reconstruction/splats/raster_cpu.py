@@ -163,20 +163,18 @@ def composite(pr: Projected, colors: torch.Tensor, width: int, height: int,
         info: dict = {}
         out = CompositeNumba.apply(pr_s.means2d, pr_s.conics, pr_s.opacities, colors,
                                    pr_s.depths, pr_s.extents, width, height, info)
-        out = out.reshape(height, width, D + 2)
-        img, acc, dep = out[..., :D], out[..., D:D + 1], out[..., D + 1:]
-        if background is not None:
-            img = img + (1.0 - acc) * background.to(img.dtype)
-        return img, acc, dep, info["n_pairs"]
-    gid, pix = pixel_pairs(pr_s, width, height)
-    if len(gid):
-        out = _Composite.apply(pr_s.means2d, pr_s.conics, pr_s.opacities, colors,
-                               pr_s.depths, gid, pix, width, height * width)
-    else:  # nothing on screen: still connected to the inputs so backward runs
-        out = torch.zeros(height * width, D + 2, dtype=pr.means2d.dtype) \
-            + 0.0 * (pr.means2d.sum() + colors.sum())
+        n_pairs = info["n_pairs"]
+    else:
+        gid, pix = pixel_pairs(pr_s, width, height)
+        n_pairs = len(gid)
+        if n_pairs:
+            out = _Composite.apply(pr_s.means2d, pr_s.conics, pr_s.opacities, colors,
+                                   pr_s.depths, gid, pix, width, height * width)
+        else:  # nothing on screen: still connected to the inputs so backward runs
+            out = torch.zeros(height * width, D + 2, dtype=pr.means2d.dtype) \
+                + 0.0 * (pr.means2d.sum() + colors.sum())
     out = out.reshape(height, width, D + 2)
     img, acc, dep = out[..., :D], out[..., D:D + 1], out[..., D + 1:]
     if background is not None:
         img = img + (1.0 - acc) * background.to(img.dtype)
-    return img, acc, dep, len(gid)
+    return img, acc, dep, n_pairs
