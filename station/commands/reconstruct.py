@@ -21,7 +21,8 @@ def register(sub) -> None:
     r.add_argument("--sh-degree", type=int, default=None)
     r.add_argument("--seed", type=int, default=None)
     r.add_argument("--time-limit", type=float, default=None,
-                   help="stop training after this many seconds of wall time")
+                   help="stop training after this many seconds of wall time (0: no limit, "
+                        "as in `bench reconstruction`; default: no limit)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=_reconstruct)
 
@@ -32,6 +33,16 @@ def register(sub) -> None:
     v.add_argument("--downscale", type=int, default=1)
     v.add_argument("--out", type=Path, required=True, help="PNG to write")
     v.set_defaults(func=_render)
+
+
+def time_limit(seconds: float | None) -> float | None:
+    """The trainer's wall-time limit: 0 means none, as it does for the benchmark (a limit of 0 s
+    would stop training after its first step and still write splats)."""
+    if seconds is None or seconds == 0:
+        return None
+    if not seconds > 0:
+        raise ValueError(f"--time-limit must be > 0 s (or 0 for no limit), got {seconds}")
+    return float(seconds)
 
 
 def _reconstruct(args) -> int:
@@ -45,7 +56,7 @@ def _reconstruct(args) -> int:
         raise ValueError(f"--iterations must be ≥ 1, got {args.iterations}")
     try:
         m = reconstruct(args.capture, args.out, opts, progress=not args.quiet,
-                        time_limit_s=args.time_limit)
+                        time_limit_s=time_limit(args.time_limit))
     except FileExistsError as e:  # never replace splats silently; say so as a usage error
         raise ValueError(str(e)) from e
     h = m["heldout"]
