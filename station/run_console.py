@@ -56,6 +56,8 @@ def print_summary(run, outcome: str, stream=None) -> None:
         if s.get("annotated_twin"):
             print(f"  annotated twin: {s['annotated_twin']}", file=out)
         print(f"  report: {run.run_dir / 'report' / 'summary.json'}", file=out)
+        if s.get("page"):
+            print(f"  page:   {s['page']} (open it in a browser)", file=out)
     elif run.fault_info:
         f = run.fault_info
         print(f"  fault in {f['state']} ({f['error']}): {f['message']}", file=out)

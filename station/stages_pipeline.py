@@ -154,7 +154,8 @@ def leaves_to_inspect(run) -> list[int]:
 def annotate(run, twin_dir: Path, inspection: Path, report: Path) -> dict:
     """Index what the run found by leaf id → report/: the annotated twin (twin.json with each
     leaf's inspection: images, predicted and achieved coverage, π, outcome) and its schema,
-    a flat table (leaves.json) and the summary."""
+    a flat table (leaves.json), the summary and a page for the operator (index.html)."""
+    from station import report_page
     from station.annotated_twin import annotate_twin, schema
 
     twin = _load_twin(run)
@@ -194,6 +195,7 @@ def annotate(run, twin_dir: Path, inspection: Path, report: Path) -> dict:
         "twin": str(Path(twin_dir) / "twin.json"),
         "annotated_twin": str(Path(report) / "annotated_twin.json"),
         "report": str(Path(report) / "summary.json"),
+        "page": str(Path(report) / "index.html"),
     }
     with staged_output(run, report, "annotating") as tmp:
         if tmp is not None:
@@ -202,6 +204,8 @@ def annotate(run, twin_dir: Path, inspection: Path, report: Path) -> dict:
                         .encode())
             fsync_write(tmp / "leaves.json", json.dumps(rows, indent=1).encode())
             fsync_write(tmp / "summary.json", json.dumps(summary, indent=1).encode())
+            fsync_write(tmp / "index.html",
+                        report_page.render(annotated, summary, run.run_dir.name).encode())
     return json.loads((Path(report) / "summary.json").read_text())
 
 

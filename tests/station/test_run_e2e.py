@@ -30,6 +30,9 @@ def test_the_ci_recipe_runs_end_to_end_on_the_simulated_station(tmp_path):
     assert summary["leaves_found"] == len(leaves)
     assert summary["leaves_measured"] == sum(c.get("shape") is not None for c in leaves)
     assert (out / "capture" / "transforms.json").exists()
+    page = (out / "report" / "index.html").read_text()
+    assert "page:" in p.stdout
+    assert all(f'href="#leaf-{c["id"]}"' in page for c in leaves)
     assert (out / "splats" / "splats.ply").exists()
     # every artifact the journal names is on disk with the hash it recorded
     arts = [r for r in read_records(out / "journal.jsonl") if r["kind"] == "artifact"]
