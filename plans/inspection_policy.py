@@ -39,7 +39,9 @@ from plans.primitives import (
     placement_set,
     plan_primitives,
     press_tool_check,
+    push_ratio,
     rank_placements,
+    ring_side,
     target_contacts,
 )
 from plans.robot_model import RobotModel
@@ -70,7 +72,18 @@ class PolicySettings:
     near_clearance: float = 0.005
     time_budget_s: float = 60.0  # CPU seconds of planning per leaf, all candidates
     candidates_planned: int = 10  # at most this many (θ, β, φ) candidates planned per choice
-    min_predicted: float = 0.05  # below this best prediction the leaf is skipped, not tried
+    min_predicted: float = 0.05  # below this prediction a candidate is not tried (a leaf
+    #                               whose best is below it is skipped)
+    # the ring pushes along the blade normal: a blade point whose motion about the hinge is
+    # less than this share along the normal would slide along the ring, not turn
+    min_push_ratio: float = 0.1
+    # the ring poses searched (plans.primitives.placement_set): offsets along q_i (× length)
+    # and tilts about it.  Not +0.2/+0.3 L toward the tip nor tilted: in offline strokes of
+    # the planner's poses through the simulator's leaf mechanics and on the bench those slipped
+    # off (the true blade droops and narrows toward its tip and creeps along the ring as it
+    # turns; a tilted ring meets one margin first)
+    offsets: tuple[float, ...] = (0.0, -0.1, 0.1, -0.2, -0.3)
+    tilts_deg: tuple[float, ...] = (0.0,)
 
 
 @dataclass
@@ -315,16 +328,30 @@ def placements_for(ctx: InspectionContext, leaf_world: LeafModel, mode: str, kin
     planner's five ring turns.  Ours: the searched set (plans.primitives.placement_set: along
     and across the blade, the handle from any side, tilts, stand-offs) with the tool alone free
     at every pose, ranked (rank_placements); cached per leaf, θ and side."""
-    side = SIDES[kind]
     if mode == "paper":
-        return placement_grid(leaf_world, side, offsets=(0.0,), tilts_deg=(0.0,),
+        return placement_grid(leaf_world, SIDES[kind], offsets=(0.0,), tilts_deg=(0.0,),
                               standoffs=(0.05,))
-    key = (leaf_world.leaf_id, round(theta, 6), side)
-    if key not in ctx.ranked:
-        touch = target_contacts(ctx.planning.scene, leaf_world)
-        ctx.ranked[key] = rank_placements(ctx.planning, leaf_world,
-                                          placement_set(leaf_world, side), touch)
-    return [r.placement for r in ctx.ranked[key]]
+    # the ring comes from the side its blade point moves away from under this hinge
+    # hypothesis (plans.primitives.ring_side), and only where that motion is not mostly
+    # along the blade (push_ratio): elsewhere the ring would slide, not turn the leaf
+    st = ctx.settings
+    min_ratio = st.min_push_ratio
+    out = []
+    for side in ("below", "above"):
+        pset = placement_set(leaf_world, side, offsets=st.offsets, tilts_deg=st.tilts_deg)
+        grid = [p for p in pset
+                if ring_side(leaf_world, kind, p.offset, p.across) == side
+                and push_ratio(leaf_world, p.offset, p.across) >= min_ratio]
+        if not grid:
+            continue
+        key = (leaf_world.leaf_id, round(theta, 6), side)
+        if key not in ctx.ranked:
+            touch = target_contacts(ctx.planning.scene, leaf_world)
+            ctx.ranked[key] = rank_placements(ctx.planning, leaf_world, pset, touch)
+        ok = set(grid)
+        out += [r for r in ctx.ranked[key] if r.placement in ok]
+    out.sort(key=lambda r: (r.support <= 0, -r.score))
+    return [r.placement for r in out]
 
 
 def manipulation_for(c: Candidate, leaf_world: LeafModel, placement: ToolPlacement):
@@ -359,9 +386,13 @@ def choose(ctx: InspectionContext, leaf_id: int, mode: str = "auto", *,
         return Skip(int(leaf_id), f"leaf model: {e}")
     if not ranked:
         return Skip(int(leaf_id), "no candidate left to try", {"excluded": len(exclude)})
-    if mode != "paper" and ranked[0][0].predicted < st_min_predicted(ctx):  # paper: blind
-        return Skip(int(leaf_id), "no motion is predicted to show the hidden side",
-                    {"best_predicted": ranked[0][0].predicted, "candidates": len(ranked)})
+    if mode != "paper":  # paper: blind
+        if ranked[0][0].predicted < st_min_predicted(ctx):
+            return Skip(int(leaf_id), "no motion is predicted to show the hidden side",
+                        {"best_predicted": ranked[0][0].predicted, "candidates": len(ranked)})
+        # nor is any other candidate predicted to show nothing (a retry would spend a motion
+        # on it once the better ones are tried)
+        ranked = [cp for cp in ranked if cp[0].predicted >= st_min_predicted(ctx)]
     st, pctx = ctx.settings, ctx.planning
     dead_angles: set = set()
     no_path: dict = {}  # θ → transits not found there
@@ -381,8 +412,8 @@ def choose(ctx: InspectionContext, leaf_id: int, mode: str = "auto", *,
         lw = leaf.transformed(T)
         places = placements_for(ctx, lw, mode, c.kind, c.theta)
         cache = ctx.reach_caches.setdefault((int(leaf_id), th), ReachCache())
-        pl0 = good.get(th)
-        if pl0 is not None:
+        pl0 = good.get(th)  # planned before at this θ; first only where it suits this kind:
+        if pl0 is not None and pl0 in places:  # a push's ring above the blade cannot lift it
             places = [pl0] + [p for p in places if p != pl0]
         if avoid:
             places = [p for p in places if (th, p) not in avoid]

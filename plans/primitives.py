@@ -101,6 +101,21 @@ class LeafModel:
         a = self.hinge_axis
         return float(np.linalg.norm(v - (v @ a) * a))
 
+    def normal_rate(self, offset: float, across: float = 0.0) -> float:
+        """How fast (m/rad) the blade point ``offset`` along q_i and ``across`` sideways from
+        the centre moves along the top normal as the leaf turns by +β about its hinge:
+        n·(a × (p − h)).
+
+        Why: the ring pushes along the blade normal only (it slides along the blade), so it can
+        turn the leaf only from the side that point moves away from.  For a hinge below and
+        behind the blade (a petiole rising to it) this is > 0 and a lift comes from below; for
+        a blade hanging from a hinge that projects tipward of the point (a drooping leaf on a
+        long petiole) it is < 0: +β moves the point toward −normal, and a ring below would
+        follow the arc away from the blade."""
+        v_ax = np.cross(self.normal, self.axis)
+        p = self.centre + offset * self.axis + across * v_ax
+        return float(self.normal @ np.cross(self.hinge_axis, p - self.hinge))
+
 
 def leaf_model(twin, leaf_id: int) -> LeafModel:
     """The :class:`LeafModel` of twin leaf ``leaf_id`` in the plant frame W."""
@@ -344,8 +359,20 @@ def ring_support(leaf: LeafModel, offset: float, across: float = 0.0, *, side: s
     # the margins: a tube over the tip zone, or the handle run under the blade, is where a
     # real blade meets the tool first — held less surely
     handle_on = on & (lift > 0)
+    # the handle crossing the outline at a side edge or the tip (within ``margin`` either way,
+    # the base excepted: there the petiole holds the blade): the thicker rod meets a drooping
+    # margin first, 2 mm before the tube, and lifts the blade by that edge (seen in the
+    # simulator: a handle from the side, starting at the ring's outer edge 33 mm out, under the
+    # margin of a 64 mm blade, slipped at 0.5°)
+    near = ndimage.binary_dilation(occ, iterations=max(1, int(round(margin / cell))))
+    rear = rows < int(round(0.25 * (U.max() - U.min()) / cell)) + 2  # the base quarter
+    band = (near & ~inner) & ~rear
+    ok_h = (lift > 0) & (i >= 0) & (i < nu) & (j >= 0) & (j < nv)
+    handle_band = np.zeros(len(k), bool)
+    handle_band[ok_h] = band[i[ok_h], j[ok_h]]
     score = min(1.0, 0.25 + (interior & (lift == 0)).sum() / 16.0)
-    score -= 0.5 * bool(tip_zone.any()) + 0.5 * min(1.0, handle_on.sum() * cell / 0.02)
+    score -= (0.5 * bool(tip_zone.any()) + 0.5 * min(1.0, handle_on.sum() * cell / 0.02)
+              + 0.5 * min(1.0, handle_band.sum() * cell / 0.008))
     return float(max(score, 0.05))
 
 
@@ -404,9 +431,12 @@ def rank_placements(ctx: PlanningContext, leaf_world: LeafModel, placements,
     Score (cheap, no IK): how far the wrist stays from the plant (a handle coming in from the
     blade's free side), how well the ring holds the blade (:func:`ring_support`), the handle
     pointing away from the shoulder (reachable without wrapping the arm round), a mild
-    preference for the paper's pose (centre) and strong ones for no tilt and no sideways
-    offset (a ring tilted about q_i, or off the midline, touches one side edge first and the
-    blade slides off it)."""
+    preference for the paper's pose (centre), a strong one against the ring more than 0.1 of
+    the length toward the tip (the true blade droops and narrows there and creeps along the
+    ring as it turns: in offline strokes of these poses through the simulator's leaf
+    mechanics, rings at +0.2/+0.3 L slipped off the tip about twice as often as at
+    0/+0.1 L) and strong ones for no tilt and no sideways offset (a ring tilted about q_i, or
+    off the midline, touches one side edge first and the blade slides off it)."""
     from scipy.spatial import cKDTree
 
     pts = _plant_points_but(ctx.local, touch)
@@ -454,9 +484,10 @@ def rank_placements(ctx: PlanningContext, leaf_world: LeafModel, placements,
         d[2] = 0.0
         tw = toward / max(np.linalg.norm(toward), 1e-9)
         reach = float(d @ tw / max(np.linalg.norm(d), 1e-9))
+        f = pl.offset / max(leaf_world.length, 1e-3)
         score = (min(free, 0.08) / 0.08 + 1.0 * sup + 0.4 * reach
-                 - 0.3 * abs(pl.offset) / max(leaf_world.length, 1e-3)
-                 - 0.6 * abs(pl.tilt) / np.radians(10.0) - 3.0 * abs(pl.across) / width)
+                 - 0.3 * abs(f) - 2.0 * max(0.0, f - 0.1)
+                 - 1.0 * abs(pl.tilt) / np.radians(10.0) - 3.0 * abs(pl.across) / width)
         out.append(RankedPlacement(pl, float(score), sup, free))
     out.sort(key=lambda r: (r.support <= 0, -r.score))  # held ones first, then by score
     return out
@@ -546,6 +577,28 @@ class Manipulation:
     @classmethod
     def from_json(cls, d: dict) -> Manipulation:
         return cls(d["kind"], float(d["d_m"]), float(d["phi_rad"]), d.get("path", "arc"))
+
+
+def ring_side(leaf: LeafModel, kind: str, offset: float, across: float = 0.0) -> str:
+    """The side the ring must come from to turn the leaf the way ``kind`` means (lift: +β,
+    the tip toward the top normal; push: −β), with the ring at that blade point: the side the
+    point moves away from (:meth:`LeafModel.normal_rate`).  The paper's rule — below for a lift,
+    above for a push — is the case of a hinge behind the point."""
+    if kind not in SIDES:
+        raise ValueError(f"manipulation must be 'lift' or 'push', got {kind!r}")
+    rate = leaf.normal_rate(offset, across) * (1.0 if kind == "lift" else -1.0)
+    return "below" if rate >= 0 else "above"
+
+
+def push_ratio(leaf: LeafModel, offset: float, across: float = 0.0) -> float:
+    """|normal rate| / lever at a blade point, in [0, 1]: the share of the point's motion about
+    the hinge that is along the blade normal — what the ring can push; the rest it slides along
+    the blade (the true blade then creeps along the ring toward its tip or base)."""
+    v_ax = np.cross(leaf.normal, leaf.axis)
+    v = leaf.centre + offset * leaf.axis + across * v_ax - leaf.hinge
+    a = leaf.hinge_axis
+    r = float(np.linalg.norm(v - (v @ a) * a))
+    return abs(leaf.normal_rate(offset, across)) / max(r, 1e-9)
 
 
 def paper_distance(length: float) -> float:

@@ -68,3 +68,87 @@ def test_a_leaf_no_plan_reaches_is_skipped_with_the_reason(station_cfg, site, ro
     assert "no collision-free plan" in r.reason and r.details["errors"]
     with pytest.raises(ValueError, match="mode"):
         choose(ctx, 4, "sideways")
+
+
+def test_a_lift_comes_from_the_side_its_blade_point_moves_away_from(station_cfg, site, robot,
+                                                                    limits, home):
+    from dataclasses import replace
+
+    from plans.inspection_policy import placements_for
+    from plans.primitives import push_ratio, ring_side
+
+    ctx = make_ctx(station_cfg, site, robot, limits, home)
+    lf = leaf_model(ctx.twin, 4)
+    th = alignment_angle(ctx.registration, lf)
+    T = ctx.set_angle(th)
+    # the tiny twin's hinge is behind the blade in its plane: every lift from below
+    below = placements_for(ctx, lf.transformed(T), "auto", "lift", th)
+    assert below and {p.side for p in below} == {"below"}
+    # the same blade on a petiole rising to it from a hinge 5 cm straight under its centre: a
+    # ring below the blade's base half would follow the lift's arc DOWN, away from the blade —
+    # those points are lifted from above; those tipward of the hinge's foot from below; none
+    # where the point's motion is nearly along the blade (it would slide, not turn)
+    hang = replace(lf, hinge=lf.centre - 0.05 * lf.normal).transformed(T)
+    places = placements_for(ctx, hang, "auto", "lift", th)
+    assert {p.side for p in places} == {"below", "above"}
+    for p in places:
+        assert p.side == ring_side(hang, "lift", p.offset, p.across)
+        assert push_ratio(hang, p.offset, p.across) >= ctx.settings.min_push_ratio
+    assert all((p.side == "above") == (p.offset < 0) for p in places)
+    assert not [p for p in places if abs(p.offset) < 1e-9]  # over the hinge's foot: slides
+
+
+def test_candidates_predicted_to_show_nothing_are_not_planned(station_cfg, site, robot,
+                                                              limits, home):
+    from dataclasses import replace as _replace
+
+    from plans.inspection_policy import placements_for
+
+    ctx = make_ctx(station_cfg, site, robot, limits, home)
+    lf = leaf_model(ctx.twin, 4)
+    best = candidates(ctx, lf, "auto")[0][0]
+    th = round(best.theta, 6)
+
+    def one_angle(twin, leaf_id, motion, T_cam_plant, intr, side, **kw):
+        p = facing_coverage(twin, leaf_id, motion, T_cam_plant, intr, side)
+        at = abs(T_cam_plant - ctx.T_cam_plant(best.theta)).max() < 1e-9
+        return _replace(p, coverage=p.coverage if at else 0.01)  # elsewhere: next to nothing
+
+    ctx.predict = one_angle
+    # every ring pose at the one angle that shows something is ruled out (as after slips):
+    # the others are predicted at 0.01 < min_predicted and must not be planned instead
+    lw = lf.transformed(ctx.set_angle(best.theta))
+    avoid = {(th, p) for kind in ("lift", "push")
+             for p in placements_for(ctx, lw, "auto", kind, best.theta)}
+    r = choose(ctx, 4, "auto", avoid=frozenset(avoid))
+    assert isinstance(r, Skip), r
+    assert choose(ctx, 4, "auto").params.theta == pytest.approx(best.theta)  # else it plans
+
+
+
+def test_a_placement_preferred_from_another_primitive_is_not_reused(station_cfg, site, robot,
+                                                                    limits, home, monkeypatch):
+    """A retry keeps the placement that planned at a θ (``prefer``); one a push used (ring above
+    the blade) must not be tried first for a lift at that θ: the ring would rise away from it
+    (seen in a main-job run: a push, then a "lift" from the same pose above the blade)."""
+    import plans.inspection_policy as policy
+
+    ctx = make_ctx(station_cfg, site, robot, limits, home)
+    lf = leaf_model(ctx.twin, 4)
+    first = choose(ctx, 4, "lift")
+    assert not isinstance(first, Skip), first
+    th = first.params.theta
+    lw = lf.transformed(ctx.set_angle(th))
+    pushed = policy.placements_for(ctx, lw, "auto", "push", th)[0]
+    assert pushed.side == "above"
+    tried, plan = [], policy.plan_primitives
+
+    def recording(pctx, leaf, places, *a, **kw):
+        tried.extend(places)
+        return plan(pctx, leaf, places, *a, **kw)
+
+    monkeypatch.setattr(policy, "plan_primitives", recording)
+    ch = choose(ctx, 4, "lift", prefer={round(th, 6): pushed})
+    assert not isinstance(ch, Skip), ch
+    assert tried and pushed not in tried
+    assert {p.side for p in tried} == {"below"}  # the tiny twin's lifts all come from below

@@ -199,3 +199,41 @@ def test_placement_set_comes_in_from_every_side_and_heading_sets_the_handle():
     assert P.ToolPlacement.from_json(pl.to_json()) == pl
     old = {"side": "above", "offset_m": 0.0, "yaw_rad": 0.1, "tilt_rad": 0.0, "standoff_m": 0.05}
     assert P.ToolPlacement.from_json(old) == P.ToolPlacement("above", 0.0, 0.1, 0.0, 0.05)
+
+
+def test_ring_side_is_the_side_the_blade_point_moves_away_from():
+    from dataclasses import replace
+
+    # hinge behind the blade, in its plane: +β moves every blade point up — the paper's rule
+    lf = _flat_leaf()
+    assert lf.normal_rate(0.0) > 0
+    assert P.ring_side(lf, "lift", 0.0) == "below" and P.ring_side(lf, "push", 0.0) == "above"
+    # a blade hanging from a long petiole: hinge 12 cm below it and projecting 2 cm tipward of
+    # the centre — +β (tip toward +normal) moves the centre DOWN, so a lift at the centre must
+    # come from above; 3 cm tipward (beyond the hinge's foot) from below again
+    hang = replace(lf, hinge=np.array([0.02, 0.0, -0.12]))
+    assert P.ring_side(hang, "lift", 0.0) == "above"
+    assert P.ring_side(hang, "lift", 0.03) == "below"
+    assert P.ring_side(hang, "push", 0.0) == "below"
+    # what the arc does agrees: the ring centre's motion along the normal has the sign that
+    # keeps the ring on the side it came from pressing into the blade
+    for leaf, off in ((lf, 0.0), (hang, 0.0), (hang, 0.03)):
+        for kind in ("lift", "push"):
+            side = P.ring_side(leaf, kind, off)
+            T_c = P.contact_pose(leaf, P.ToolPlacement(side, offset=off), np.array([1.0, 0, 0]))
+            m = P.Manipulation(kind, d=0.01, phi=0.0)
+            dn = (m.poses(leaf, T_c, off, n=2)[0][:3, 3] - T_c[:3, 3]) @ leaf.normal
+            assert dn > 0 if side == "below" else dn < 0
+    # |rate| / lever: the hanging blade's centre moves mostly along the blade
+    assert P.push_ratio(hang, 0.0) == pytest.approx(0.02 / np.hypot(0.02, 0.12))
+    assert P.push_ratio(lf, 0.0) == pytest.approx(1.0)
+
+
+def test_ring_support_counts_a_handle_crossing_a_side_margin():
+    # the handle's axis starts 31 mm from the ring centre: from the side of a 66 mm blade it
+    # runs out right under the margin (the thicker rod meets a drooping margin first)
+    wide, narrow = _flat_leaf(0.14, 0.066), _flat_leaf(0.14, 0.034)
+    side = np.pi / 2
+    assert P.ring_support(wide, 0.0, heading=side) < P.ring_support(wide, 0.0) - 0.3
+    assert P.ring_support(narrow, 0.0, heading=side) == pytest.approx(
+        P.ring_support(narrow, 0.0))  # 14 mm clear of that margin: no matter
