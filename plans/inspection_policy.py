@@ -78,12 +78,13 @@ class PolicySettings:
     # less than this share along the normal would slide along the ring, not turn
     min_push_ratio: float = 0.1
     # the ring poses searched (plans.primitives.placement_set): offsets along q_i (× length)
-    # and tilts about it.  Not +0.2/+0.3 L toward the tip nor tilted: in offline strokes of
-    # the planner's poses through the simulator's leaf mechanics and on the bench those slipped
-    # off (the true blade droops and narrows toward its tip and creeps along the ring as it
-    # turns; a tilted ring meets one margin first)
-    offsets: tuple[float, ...] = (0.0, -0.1, 0.1, -0.2, -0.3)
-    tilts_deg: tuple[float, ...] = (0.0,)
+    # and tilts about it.  +0.2/+0.3 L toward the tip and tilted rings slipped more often in
+    # offline strokes of the planner's poses through the simulator's leaf mechanics (the true
+    # blade droops and narrows toward its tip; a tilted ring meets one margin first), so the
+    # ranking puts them last; they stay in the set because on crowded plants (the peppers)
+    # they are often the only poses the tool fits in, and a leaf skipped is surely not seen
+    offsets: tuple[float, ...] = (0.0, -0.1, 0.1, -0.2, 0.2, -0.3, 0.3)
+    tilts_deg: tuple[float, ...] = (0.0, 10.0, -10.0)
 
 
 @dataclass
