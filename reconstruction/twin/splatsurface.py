@@ -96,9 +96,41 @@ def virtual_cameras(lo: np.ndarray, hi: np.ndarray, R_zup_input: np.ndarray,
     return mats, K
 
 
-def render_surface(model, viewmat: np.ndarray, K: np.ndarray, width: int, height: int):
+def fit_settings(path: str | Path) -> tuple[float, bool]:
+    """(eps2d, antialiased): the screen-space blur the model at ``path`` was fitted with, from
+    the ``metrics.json`` that ``botanybot reconstruct`` writes beside it (its ``config``; no
+    ``rasterize_mode`` there: classic, the trainer's mode before it had one); without that
+    file, the trainer's defaults.  Why: a model fitted sharp (eps2d 0.1, antialiased) renders
+    fattened silhouettes and thin parts at 0.3 classic, and one fitted at 0.3 classic loses its
+    thin parts rendered sharp.  Measured (twin bench, eight presets, mean of five voxel-grid
+    offsets): models fitted at 0.1 antialiased (96 views, 640×360) rendered at 0.3 classic:
+    area error 12.7 %, width 0.51 cm, 85.8 of 109 leaves detected; as fitted: 8.0 %, 0.33 cm,
+    87.4; models fitted at 0.3 classic rendered at 0.1 antialiased: detected 85.0 → 77.4,
+    length 1.06 → 1.34 cm."""
+    import json
+
+    from reconstruction.splats.render import DEFAULT_EPS2D, DEFAULT_RASTERIZE_MODE
+
+    m = Path(path).parent / "metrics.json"
+    if not m.exists():
+        return float(DEFAULT_EPS2D), DEFAULT_RASTERIZE_MODE == "antialiased"
+    try:
+        cfg = json.loads(m.read_text()).get("config", {})
+        eps2d = float(cfg.get("eps2d", DEFAULT_EPS2D))
+    except (ValueError, AttributeError, TypeError) as e:
+        raise ValueError(f"{m}: not a reconstruction metrics file ({e})") from None
+    mode = cfg.get("rasterize_mode") or "classic"
+    if mode not in ("classic", "antialiased") or not np.isfinite(eps2d) or eps2d < 0:
+        raise ValueError(f"{m}: unknown render settings eps2d={eps2d!r}, "
+                         f"rasterize_mode={mode!r}")
+    return eps2d, mode == "antialiased"
+
+
+def render_surface(model, viewmat: np.ndarray, K: np.ndarray, width: int, height: int,
+                   eps2d: float = 0.3, antialiased: bool = False):
     """(colour (H,W,3) un-premultiplied, alpha (H,W), median depth (H,W), NaN where no
-    surface) of ``model`` (a :class:`reconstruction.splats.model.Splats`) in one camera."""
+    surface) of ``model`` (a :class:`reconstruction.splats.model.Splats`) in one camera,
+    blurred by ``eps2d`` px² (``antialiased``: opacity-compensated), as it was fitted."""
     import torch
 
     from reconstruction.splats.project import ALPHA_MAX, project
@@ -109,7 +141,7 @@ def render_surface(model, viewmat: np.ndarray, K: np.ndarray, width: int, height
         vm = torch.as_tensor(viewmat, dtype=torch.float32)
         Kt = torch.as_tensor(K, dtype=torch.float32)
         pr = project(model.means, model.quats, model.scales, model.opacities, vm, Kt, width,
-                     height)
+                     height, eps2d=eps2d, antialiased=antialiased)
         order = torch.argsort(pr.depths, stable=True)
         pr = type(pr)(*(getattr(pr, f)[order] for f in ("ids", "means2d", "conics", "depths",
                                                          "opacities", "extents", "radii")))
@@ -168,7 +200,7 @@ def _backproject(depth: np.ndarray, K: np.ndarray, viewmat: np.ndarray) -> np.nd
     return (p_cam - t) @ R  # R.T @ (p − t) per row
 
 
-def render_views(model, views, K, px):
+def render_views(model, views, K, px, eps2d: float = 0.3, antialiased: bool = False):
     """Back-projected surface pixels of every view: points (n,3), colours (n,3), view index.
 
     One torch thread, as the trainer: on a shared 2-core machine a second intra-op thread
@@ -180,14 +212,14 @@ def render_views(model, views, K, px):
     torch.set_num_threads(1)
     try:
         for i, vm in enumerate(views):
-            _one_view(model, vm, K, px, i, pts, cols, vid)
+            _one_view(model, vm, K, px, i, pts, cols, vid, eps2d, antialiased)
     finally:
         torch.set_num_threads(threads)
     return np.concatenate(pts), np.concatenate(cols), np.concatenate(vid)
 
 
-def _one_view(model, vm, K, px, i, pts, cols, vid) -> None:
-    rgb, acc, depth = render_surface(model, vm, K, px, px)
+def _one_view(model, vm, K, px, i, pts, cols, vid, eps2d, antialiased) -> None:
+    rgb, acc, depth = render_surface(model, vm, K, px, px, eps2d, antialiased)
     m = (acc > ALPHA_MIN) & np.isfinite(depth)
     if m.any():
         pts.append(_backproject(np.where(m, depth, 0.0), K, vm).reshape(px, px, 3)[m])
@@ -199,11 +231,13 @@ def surface_from_splats(path: str | Path, R_zup_input: np.ndarray, scale: float 
                         voxel: float = VOXEL) -> SplatSurface:
     """Render ``path`` (a 3DGS PLY) from virtual views and fuse the surface pixels into an
     evenly dense cloud.  ``scale``: metres per input unit (the voxel and footprint are in
-    metres); ``R_zup_input``: rows = the z-up axes in input coordinates."""
+    metres); ``R_zup_input``: rows = the z-up axes in input coordinates.  Rendered with the
+    blur the model was fitted with (:func:`fit_settings`)."""
     import torch
 
     from reconstruction.splats.ply import read_ply
 
+    eps2d, antialiased = fit_settings(path)
     model = read_ply(path)
     centres = model.means.detach().numpy().astype(np.float64)
     op = model.opacities.detach().numpy()
@@ -229,7 +263,7 @@ def surface_from_splats(path: str | Path, R_zup_input: np.ndarray, scale: float 
     if scale != 1.0:  # cameras were placed in metres; the model is in input units
         views = [np.block([[v[:3, :3], v[:3, 3:] / scale], [np.zeros((1, 3)), np.ones((1, 1))]])
                  for v in views]
-    p, c, vi = render_views(model, views, K, px)
+    p, c, vi = render_views(model, views, K, px, eps2d, antialiased)
     if len(p) == 0:
         raise ValueError(f"{path}: the model renders no opaque surface from any view")
     q, col, nview = fuse(p * scale, c, vi, voxel)

@@ -115,3 +115,52 @@ def test_model_with_no_opaque_gaussian_is_a_clear_error(tmp_path):
     write_splats(f, m)
     with pytest.raises(ValueError, match="opaque"):
         surface_from_splats(f, np.eye(3))
+
+
+def _metrics(path, config):
+    import json
+
+    (path.parent / "metrics.json").write_text(json.dumps({"gaussians": 1, "config": config}))
+
+
+def test_the_surface_is_rendered_with_the_blur_the_model_was_fitted_with(tmp_path, monkeypatch):
+    from reconstruction.splats.render import DEFAULT_EPS2D, DEFAULT_RASTERIZE_MODE
+    from reconstruction.twin.splatsurface import fit_settings
+
+    f = tmp_path / "splats.ply"
+    _shell_model(f, hidden=0)
+    assert fit_settings(f) == (DEFAULT_EPS2D, DEFAULT_RASTERIZE_MODE == "antialiased")
+    _metrics(f, {"eps2d": 0.3})  # before the trainer had a rasterize mode: classic
+    assert fit_settings(f) == (0.3, False)
+    _metrics(f, {"eps2d": 0.1, "rasterize_mode": "antialiased"})
+    assert fit_settings(f) == (0.1, True)
+    seen = []
+    real = splatsurface.render_surface
+
+    def spy(model, vm, K, w, h, eps2d=0.3, antialiased=False):
+        seen.append((eps2d, antialiased))
+        return real(model, vm, K, w, h, eps2d, antialiased)
+
+    monkeypatch.setattr(splatsurface, "render_surface", spy)
+    monkeypatch.setattr(splatsurface, "MAX_PX", 128)
+    surface_from_splats(f, np.eye(3))
+    assert seen and set(seen) == {(0.1, True)}
+    (tmp_path / "metrics.json").write_text("{not json")
+    with pytest.raises(ValueError, match="metrics.json"):
+        fit_settings(f)
+    _metrics(f, {"eps2d": 0.1, "rasterize_mode": "sharp"})
+    with pytest.raises(ValueError, match="rasterize_mode"):
+        fit_settings(f)
+
+
+def test_antialiased_rendering_keeps_a_thin_splat_faint():
+    # a sub-pixel splat: blurred to eps2d it keeps its peak opacity in classic mode (a fat,
+    # opaque silhouette), and only its integrated alpha when opacity-compensated
+    m = init_splats(torch.tensor([[0.0, 0.0, 0.1]]), torch.tensor([[0.2, 0.6, 0.2]]), 0.0002, 0,
+                    opacity=0.95)
+    vm = splatsurface._look_at(np.array([0.0, -0.3, 0.1]), np.array([0.0, 0.0, 0.1]),
+                               np.array([0.0, 0.0, 1.0]))
+    K = np.array([[200.0, 0, 24.5], [0, 200.0, 24.5], [0, 0, 1]])
+    _, a_classic, _ = render_surface(m, vm, K, 50, 50, 0.3, False)
+    _, a_aa, _ = render_surface(m, vm, K, 50, 50, 0.3, True)
+    assert a_classic.max() > 0.3 and a_aa.max() < 0.2 * a_classic.max()
