@@ -1,5 +1,5 @@
 """Touching leaves that grew into one blade region: split a region in two when it is two
-blades by one of three tests, tried in turn on the region's own voxels (so a stem or a leaf
+blades by one of four tests, tried in turn on the region's own voxels (so a stem or a leaf
 beside it does not tilt the normals):
 
 1. crease — two-means on its normals gives two large connected groups ≥ 25° apart.  A single
@@ -11,6 +11,11 @@ beside it does not tilt the normals):
 3. two lobes — its outline is not one blade's and a normalised cut (Fiedler vector) of its
    voxel graph gives two lobes that are, on average, single blades by their outline (two
    leaves overlapping: the overlap looks thick, is not blade, and leaves a narrow bridge).
+4. bottleneck — whatever its outline: some cut along the Fiedler order crosses far fewer
+   links than a cut across the narrower part would (two blades touching along a short seam).
+   Measured on the presets' blade regions (best cut, links per voxel of the narrower part's
+   width): single blades ≥ 2.9 (reconstructed), ≥ 3.7 (sampled); touching pairs 0.5–1.5,
+   a few 2.2–3.0.  Only on dense surfaces (a sparse cloud's holes make narrow cuts).
 
 Group labels are smoothed by a neighbour vote before the outlines are judged.
 """
@@ -32,6 +37,12 @@ MIN_CONNECTED = 0.9  # the group's largest connected piece holds this share of i
 SMOOTH_RADIUS = 0.006  # m, neighbours in the label vote
 SMOOTH_ITERATIONS = 4
 TIDY_MAIN = 0.6  # share of a group its main connected piece must hold to be tidied
+BOTTLENECK = 2.4  # links a cut crosses per voxel of the narrower part's width, at most
+# ... counted only on a dense surface: a region whose voxels have fewer links on average has
+# narrow cuts everywhere between its holes (sampled plants at 0.2 points/mm²: 6.5–6.9; a flat
+# blade at 0.2/mm²: 8.4, best cut 1.1; at 0.3/mm²: 10.9, 3.5); rendered reconstructions'
+# regions 8.2–11.5 (the gate at 9 changes none of their twins' figures), 1 point/mm² 12–13
+BOTTLENECK_MIN_LINKS = 9.0
 
 
 def split_by_normals(vc: segment.VoxelCloud, reg: np.ndarray) -> np.ndarray:
@@ -55,7 +66,7 @@ def split_by_normals(vc: segment.VoxelCloud, reg: np.ndarray) -> np.ndarray:
 def _two(vc: segment.VoxelCloud, vi: np.ndarray) -> np.ndarray | None:
     """The first test's split whose two parts are each connected (a crease split that cuts
     one blade across leaves a disconnected part; the next test may still find the seam)."""
-    for test in (two_groups, v_groups, two_lobes):
+    for test in (two_groups, v_groups, two_lobes, bottleneck):
         lab = test(vc.centres[vi])
         if lab is None:
             continue
@@ -140,12 +151,28 @@ def two_lobes(centres: np.ndarray) -> np.ndarray | None:
     the overlap itself looks thick and is not blade): the sign of the Fiedler vector of the
     region's normalised graph Laplacian (a normalised cut), kept only if the lobes are, on
     average, single blades by their outline; else None."""
+    if len(centres) < 2 * MIN_PART_VOXELS or segment.solidity(centres) >= ONE_LEAF_SOLIDITY:
+        return None
+    fv = _fiedler(centres)
+    if fv is None:
+        return None
+    lab = _smooth_labels(centres, (fv[1] > 0).astype(np.int64))
+    size = np.bincount(lab, minlength=2)
+    if size.min() < MIN_PART_VOXELS:
+        return None
+    sol = np.array([segment.solidity(centres[lab == k]) for k in (0, 1)])
+    if (sol * size).sum() / size.sum() < ONE_LEAF_SOLIDITY:  # the lobes, on average, are
+        return None  # single blades by their outline (a petiole stub may stay on one)
+    return lab
+
+
+def _fiedler(centres: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """The region's voxel links (E, 2) and the Fiedler vector of its normalised graph
+    Laplacian (None if ARPACK fails)."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import laplacian
     from scipy.sparse.linalg import ArpackNoConvergence, eigsh
 
-    if len(centres) < 2 * MIN_PART_VOXELS or segment.solidity(centres) >= ONE_LEAF_SOLIDITY:
-        return None
     n = len(centres)
     pr = cKDTree(centres).query_pairs(segment.LINK, output_type="ndarray")
     g = coo_matrix((np.ones(len(pr)), (pr[:, 0], pr[:, 1])), shape=(n, n))
@@ -157,14 +184,59 @@ def two_lobes(centres: np.ndarray) -> np.ndarray | None:
         _, vec = eigsh(lap, k=2, sigma=-1e-3, which="LM", v0=v0)
     except (ArpackNoConvergence, RuntimeError):
         return None
-    lab = _smooth_labels(centres, (vec[:, 1] > 0).astype(np.int64))
-    size = np.bincount(lab, minlength=2)
-    if size.min() < MIN_PART_VOXELS:
+    return pr, vec[:, 1]
+
+
+def bottleneck(centres: np.ndarray) -> np.ndarray | None:
+    """0/1 per voxel for a region with a narrow neck: of the cuts along its Fiedler order
+    (each part ≥ MIN_PART_VOXELS), the one crossing fewest links per voxel of the narrower
+    part's width (4 standard deviations across its PCA plane's minor axis), if that is at
+    most BOTTLENECK and the region is dense (BOTTLENECK_MIN_LINKS); else None."""
+    neck = narrowest_cut(centres)
+    if neck is None or neck[0] > BOTTLENECK:
         return None
-    sol = np.array([segment.solidity(centres[lab == k]) for k in (0, 1)])
-    if (sol * size).sum() / size.sum() < ONE_LEAF_SOLIDITY:  # the lobes, on average, are
-        return None  # single blades by their outline (a petiole stub may stay on one)
-    return lab
+    return neck[1]
+
+
+def narrowest_cut(centres: np.ndarray) -> tuple[float, np.ndarray] | None:
+    """(links per voxel of width, 0/1 per voxel) of the narrowest cut along the Fiedler order
+    (see :func:`bottleneck`); None for a small or sparse region or if ARPACK fails."""
+    n = len(centres)
+    if n < 2 * MIN_PART_VOXELS:
+        return None
+    fv = _fiedler(centres)
+    if fv is None:
+        return None
+    pr, f = fv
+    if 2.0 * len(pr) / n < BOTTLENECK_MIN_LINKS:
+        return None
+    order = np.argsort(f, kind="stable")
+    rank = np.empty(n, np.int64)
+    rank[order] = np.arange(n)
+    lo = np.minimum(rank[pr[:, 0]], rank[pr[:, 1]])
+    hi = np.maximum(rank[pr[:, 0]], rank[pr[:, 1]])
+    # links cut when the first t voxels of the order form one part: lo < t ≤ hi
+    step = np.zeros(n + 1)
+    np.add.at(step, lo + 1, 1.0)
+    np.add.at(step, hi + 1, -1.0)
+    cut = np.cumsum(step)
+    x = centres[order] - centres.mean(0)
+    s1 = np.concatenate([np.zeros((1, 3)), np.cumsum(x, 0)])
+    s2 = np.concatenate([np.zeros((1, 3, 3)), np.cumsum(x[:, :, None] * x[:, None, :], 0)])
+    t = np.arange(MIN_PART_VOXELS, n - MIN_PART_VOXELS + 1)
+
+    def minor_sd(cnt, a, b):  # the second standard deviation of a part from its sums
+        mu = a / cnt[:, None]
+        cov = b / cnt[:, None, None] - mu[:, :, None] * mu[:, None, :]
+        return np.sqrt(np.clip(np.linalg.eigvalsh(cov)[:, 1], 0.0, None))
+
+    w = np.minimum(minor_sd(t.astype(float), s1[t], s2[t]),
+                   minor_sd((n - t).astype(float), s1[n] - s1[t], s2[n] - s2[t])) * 4.0
+    ratio = cut[t] / np.maximum(w / segment.VOXEL, 1e-9)
+    k = int(np.argmin(ratio))
+    lab = np.zeros(n, np.int64)
+    lab[order[t[k]:]] = 1
+    return float(ratio[k]), lab
 
 
 def _connected(vc: segment.VoxelCloud, vox: np.ndarray) -> bool:

@@ -124,3 +124,44 @@ def test_two_lobes_split_is_the_same_every_call():
     assert first is not None
     for _ in range(3):
         np.testing.assert_array_equal(two_lobes(vc.centres), first)
+
+
+def test_two_coplanar_blades_touching_along_a_short_seam_split_at_the_neck(monkeypatch):
+    # side by side in one plane, their edges within a link of each other over ~2 cm: same
+    # normals and an outline near one blade's (solidity 0.84), so only the neck tells
+    from reconstruction.twin import normsplit
+
+    rng = np.random.default_rng(6)
+    x, y = np.array([1.0, 0, 0]), np.array([0, 1.0, 0])
+    a = _blade(rng, np.array([0.0, -0.0155, 0]), x, y, 0.04, 0.015)
+    b = _blade(rng, np.array([0.03, 0.0155, 0]), x, y, 0.04, 0.015)
+    vc, reg = _regions(np.concatenate([a, b]))
+    _purity(vc, reg, vc.centres[:, 1] > 0)
+    monkeypatch.setattr(normsplit, "BOTTLENECK", 0.0)  # without the neck test: one region
+    _, reg = _regions(np.concatenate([a, b]))
+    assert len(np.unique(reg)) == 1
+
+
+def test_a_single_blade_has_no_neck():
+    from reconstruction.twin.normsplit import bottleneck
+
+    rng = np.random.default_rng(7)
+    for half_len, half_wid in ((0.05, 0.02), (0.03, 0.008), (0.02, 0.012)):
+        vc = segment.voxel_features(_blade(rng, np.zeros(3), np.array([1.0, 0, 0]),
+                                           np.array([0, 1.0, 0]), half_len, half_wid), None)
+        assert bottleneck(vc.centres) is None
+
+
+def test_a_sparse_blade_is_not_cut_between_its_holes(monkeypatch):
+    # 0.2 points/mm²: a quarter of the voxels are empty, and some cut between the holes
+    # crosses few links; the neck test needs a dense surface
+    from reconstruction.twin import normsplit
+
+    rng = np.random.default_rng(1)
+    u = rng.uniform(-1, 1, (2000, 2))
+    u = u[(u ** 2).sum(1) <= 1][:628]  # 0.2 points/mm² over a 10 × 4 cm ellipse
+    pts = np.c_[u[:, 0] * 0.05, u[:, 1] * 0.02, rng.normal(0, 3e-4, len(u))]
+    cen = segment.voxel_features(pts, None).centres
+    assert normsplit.bottleneck(cen) is None
+    monkeypatch.setattr(normsplit, "BOTTLENECK_MIN_LINKS", 0.0)
+    assert normsplit.bottleneck(cen) is not None  # what the density gate prevents
