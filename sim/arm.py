@@ -201,6 +201,10 @@ class SimArm(Arm):
         self._require_connected()
         return self._q.copy()
 
+    def current_q(self) -> np.ndarray:
+        """Sim only: where the joints are now, connected or not (what the cameras see)."""
+        return self._q.copy()
+
     def status(self) -> ArmStatus:
         self._require_connected()
         return ArmStatus(q=self._q.copy(), moving=self._moving, state=self.state(),

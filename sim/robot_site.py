@@ -11,15 +11,26 @@ import numpy as np
 
 from drivers.interfaces import Contact
 from drivers.yumi_joint_order import controller_deg_to_urdf_rad
+from sim import ids
 from sim.arm import SimArm, SimRingTool, load_ring_tool_config
 from sim.contacts import BoxObstacle, CylinderObstacle, PointCloudObstacle, capsule_contacts
 from sim.mechanics import LeafMechanics, MechanicsParams
-from sim.plants.model import ComponentKind
+from sim.plants.model import ComponentKind, Material, Mesh
+from sim.plants.tubes import tube
 from sim.world import SimConfigError, SimWorld, rot_z, translation
 
 # Parked pose of the right arm, RAPID order [rax_1..rax_6, eax_a], degrees: raised, every link
 # ≥ 0.32 m from the inspection turntable axis (found by a seeded search over the joint limits).
 HOME_CONTROLLER_DEG = (5.0, -60.0, -20.0, -25.0, -35.0, -5.0, -35.0)
+# Arm links drawn into the inspection camera's images besides the tool: none for now.  The
+# URDF's wrist shell (link_7_r, a 35 mm-radius collision cylinder, larger than the real wrist)
+# hid a corner marker of the hand-eye board clamped beside the handle, and the controller's
+# coverage prediction models the tool only.
+VISIBLE_ARM_LINKS: tuple[str, ...] = ()
+TOOL_MATERIAL = Material(kind="plain", color=(0.10, 0.10, 0.11), noise=0.03, specular=0.25,
+                         pattern_seed=ids.TOOL)  # dark anodised aluminium
+ARM_MATERIAL = Material(kind="plain", color=(0.55, 0.56, 0.58), noise=0.03, specular=0.15,
+                        pattern_seed=ids.ARM_LINK_BASE)  # the YuMi's light grey shell
 BENCH_Z = -0.03  # the turntable stands on a bench whose top is 3 cm below the plate
 TURNTABLE_THICKNESS = 0.03
 
@@ -88,6 +99,47 @@ class PlantContactEnvironment:
         return contacts
 
 
+def capsule_mesh(a, b, radius: float, sides: int = 16) -> Mesh:
+    """A closed capsule (cylinder a–b with rounded ends) as a render mesh; the ring's straight
+    pieces overlap at their rounded ends, so the drawn ring has no gaps."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    d = b - a
+    L = float(np.linalg.norm(d))
+    u = d / L if L > 1e-12 else np.array([0.0, 0.0, 1.0])
+    th = np.deg2rad([15.0, 45.0, 75.0])  # cap rings from the pole towards the equator
+    off, rad = radius * np.cos(th), radius * np.sin(th)
+    centre = np.concatenate([a - off[:, None] * u, [a, b], b + off[::-1, None] * u])
+    radii = np.concatenate([rad, [radius, radius], rad[::-1]])
+    return tube(centre, radii, sides)
+
+
+class ArmView:
+    """The ring tool (and any ``arm_links``) as the cameras see them: the arm's URDF collision
+    capsules at its joints now, drawn as dark / grey render parts (ids.TOOL /
+    ids.ARM_LINK_BASE + k), so the images and the true coverage both see the held tool."""
+
+    def __init__(self, arm: SimArm, tool_links, arm_links=VISIBLE_ARM_LINKS):
+        self.arm = arm
+        self.tool_links = tuple(tool_links)
+        self.arm_links = tuple(arm_links)
+        missing = [n for n in self.tool_links + self.arm_links if n not in arm.link_names]
+        if missing:
+            raise SimConfigError(f"arm {arm.name!r} has no link(s) {missing} to draw")
+
+    def key(self) -> tuple:
+        return tuple(np.round(self.arm.current_q(), 9))
+
+    def parts(self) -> list:
+        out = []
+        for link, a, b, r in self.arm.link_capsules(self.arm.current_q(), include_static=True):
+            if link in self.tool_links:
+                out.append((capsule_mesh(a, b, r), ids.TOOL, TOOL_MATERIAL))
+            elif link in self.arm_links:
+                k = self.arm_links.index(link)
+                out.append((capsule_mesh(a, b, r), ids.ARM_LINK_BASE + k, ARM_MATERIAL))
+        return out
+
+
 def attach_arm(station, insp_cfg: dict) -> None:
     """Give ``station`` its YuMi right arm and ring tool from the station file's inspection part."""
     world: SimWorld = station.world
@@ -115,6 +167,7 @@ def attach_arm(station, insp_cfg: dict) -> None:
         handle_radius=float(tool_geometry["handle"]["radius"]),
         handle_length=float(tool_geometry["handle"]["length"])))
     arm.env = PlantContactEnvironment(world, arm, "inspection", tool.links)
+    world.add_scene_source("inspection", ArmView(arm, tool.links))
     station.arm, station.tool = arm, tool
     board = insp_cfg.get("calibration_board")
     if board:  # {geometry: robots/calibration_board.yaml}: clamped on the flange for hand-eye

@@ -75,6 +75,7 @@ class SimWorld:
         self.mechanics = None  # created by attach_mechanics() when an arm is present
         self.last_truth: dict[str, RenderResult] = {}  # camera name → its last render (evaluation)
         self._scene_cache: dict[str, tuple[tuple, RayScene]] = {}
+        self._scene_sources: dict[str, list] = {}  # site → things that move (the arm's tool)
 
     # ---- poses ------------------------------------------------------------------------
     def T_world_turntable(self, site: str) -> np.ndarray:
@@ -109,6 +110,15 @@ class SimWorld:
             round(float(self.mechanics.deflection(lf.leaf_id)), 6) for lf in self.plant.leaves
         )
 
+    def add_scene_source(self, site: str, source) -> None:
+        """Draw ``source`` in ``site``'s scenes: it has ``parts()`` (render parts, world frame,
+        as they are now) and ``key()`` (changes whenever those parts move, so a cached scene
+        is rebuilt) — the arm and its tool, which the cameras see wherever the arm holds them."""
+        if site not in self.sites:
+            raise SimConfigError(f"no site {site!r}; sites are {sorted(self.sites)}")
+        self._scene_sources.setdefault(site, []).append(source)
+        self._scene_cache.pop(site, None)
+
     def scene_parts(self, site: str) -> list:
         s = self.sites[site]
         T_wt = s.T_world_turntable()
@@ -118,6 +128,8 @@ class SimWorld:
             parts += [(c.mesh.transformed(T_wp), c.id, c.material) for c in self.plant_components()]
             if self.plant.marker is not None:
                 parts.append(marker_scene_part(self.plant.marker, T_wp, ids.POT_MARKER))
+        for src in self._scene_sources.get(site, ()):
+            parts += src.parts()
         return parts
 
     def scene(self, site: str) -> RayScene:
@@ -126,6 +138,7 @@ class SimWorld:
             self.plant_site,
             self._mechanics_key(),
             tuple(self.T_turntable_plant.ravel()),
+            tuple(src.key() for src in self._scene_sources.get(site, ())),
         )
         cached = self._scene_cache.get(site)
         if cached is None or cached[0] != key:
