@@ -36,6 +36,7 @@ class ApproachSettings:
     lift: float = 0.03  # m, how far the lift carries the ring past the leaf's rest position
     yaw_candidates_deg: tuple[float, ...] = (0.0, 25.0, -25.0, 50.0, -50.0)
     goal_tries: int = 12  # IK restarts per candidate orientation
+    transit_tries: int = 3  # transits planned afresh when the timed one strays into the plant
 
 
 def leaf_frame(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -186,7 +187,19 @@ def plan_leaf_inspection(world: CollisionWorld, planner: JointPlanner, ik: IKSol
     centre, normal = leaf_frame(leaf.points)
     touch = frozenset({(link, leaf.name) for link in world.robot.tool_links})
     goals = approach_goals(world, centre, normal, side, st.standoff, st.yaw_candidates_deg)
-    tr = plan_transit_to(world, planner, ik, q_start, goals, tries=st.goal_tries)
+    pts = world.plant_points()
+    # the planner's path is checked at its step; the timed spline through it is checked as the
+    # arm runs it and can graze what the path only passed near: then plan another transit (the
+    # planner is randomised and time-limited, so which path it returns varies with the load)
+    for attempt in range(max(1, st.transit_tries)):
+        tr = plan_transit_to(world, planner, ik, q_start, goals, tries=st.goal_tries)
+        try:
+            transit_traj = timed_and_checked(world, tr.path.waypoints, limits, frozenset(), pts,
+                                             timing, planner.settings.step)
+            break
+        except TimingError:
+            if attempt + 1 >= max(1, st.transit_tries):
+                raise
     transit, T_std = tr.path, tr.T_goal
     sign = -1.0 if side == "below" else 1.0
     T_near = T_std.copy()
@@ -200,7 +213,6 @@ def plan_leaf_inspection(world: CollisionWorld, planner: JointPlanner, ik: IKSol
     lift = cartesian_path(world, ik, approach[-1], T_lift, allowed=touch)
     lower = cartesian_path(world, ik, lift[-1], T_near, allowed=touch)
     retreat = cartesian_path(world, ik, lower[-1], T_std)
-    pts = world.plant_points()
     segs = []
     press, release = ("lift", "lower") if side == "below" else ("push", "release")
     for name, kind, allowed, path in (("transit", "joint", frozenset(), transit.waypoints),
@@ -208,8 +220,8 @@ def plan_leaf_inspection(world: CollisionWorld, planner: JointPlanner, ik: IKSol
                                       (press, "cartesian", touch, lift),
                                       (release, "cartesian", touch, lower),
                                       ("retreat", "cartesian", frozenset(), retreat)):
-        traj = timed_and_checked(world, path, limits, allowed, pts, timing,
-                                 planner.settings.step)
+        traj = transit_traj if name == "transit" else timed_and_checked(
+            world, path, limits, allowed, pts, timing, planner.settings.step)
         segs.append(PlanSegment(name, kind, allowed, path, traj,
                                 checks={"collision_free_step_m": planner.settings.step,
                                         "limits": True}))

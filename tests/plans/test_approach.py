@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from plans.approach import leaf_frame, plan_leaf_inspection
 from plans.kinematics import IKSolver
@@ -39,3 +40,45 @@ def test_inspection_plan_from_above_touches_only_the_target_leaf(robot, site, li
     assert verify_plan(plan, world, q_start=home)["world_digest_matches"]
     back = read_plan(write_plan(plan, tmp_path / "plan.json"))
     verify_plan(back, world, limits, q_start=home)
+
+
+def test_a_transit_whose_timed_spline_strays_is_planned_again(robot, site, limits, home,
+                                                              make_leaf, monkeypatch):
+    """The planner is randomised and time-limited: the transit it returns can be one whose timed
+    spline grazes the plant between the path's checked points (seen on a loaded CI machine).
+    Then another transit is planned instead of failing the leaf."""
+    import plans.approach as approach
+    from plans.collision_world import CollisionWorld
+    from plans.errors import TimingError
+    from plans.plant_obstacles import LeafSurface, PlantObstacles, PotCylinder, StemTube
+
+    plant = PlantObstacles(leaves=[LeafSurface(1, points=make_leaf([0.07, 0.0, 0.25]))],
+                           stems=[StemTube("stem", np.array([[0, 0, 0.1], [0, 0, 0.33]]), 0.005)],
+                           pot=PotCylinder(0.06, 0.10))
+    world = CollisionWorld(robot, site.obstacles, clearance=site.clearance,
+                           workspace=site.workspace)
+    world.set_plant(plant, site.T_world_turntable(0.0))
+    real, transits = approach.timed_and_checked, []
+
+    def first_transit_strays(world_, path, limits_, allowed, *a, **kw):
+        if np.allclose(path[0], home) and not allowed:
+            transits.append(path)
+            if len(transits) == 1:
+                raise TimingError("the timed trajectory leaves the checked path (test)")
+        return real(world_, path, limits_, allowed, *a, **kw)
+
+    monkeypatch.setattr(approach, "timed_and_checked", first_transit_strays)
+    plan = approach.plan_leaf_inspection(world, JointPlanner(world), IKSolver(robot, seed=0),
+                                         home, 1, "above", limits)
+    assert len(transits) == 2  # planned again once
+    assert np.allclose(plan.segments[0].waypoints[0], home)
+    assert verify_plan(plan, world, q_start=home)["world_digest_matches"]
+
+    def always_strays(*a, **kw):
+        raise TimingError("the timed trajectory leaves the checked path (test)")
+
+    monkeypatch.setattr(approach, "timed_and_checked", always_strays)
+    with pytest.raises(TimingError):  # every try strays: the error, not a plan
+        approach.plan_leaf_inspection(world, JointPlanner(world), IKSolver(robot, seed=0),
+                                      home, 1, "above", limits,
+                                      approach.ApproachSettings(transit_tries=2))
