@@ -94,10 +94,14 @@ class LeafModel:
             return self
         return replace(self, hinge=np.asarray(self.hinges[min(k, len(self.hinges) - 1)]))
 
-    def lever(self, offset: float) -> float:
-        """Distance from the hinge axis of the blade point ``offset`` m along q_i from the
-        centre."""
-        v = self.centre + offset * self.axis - self.hinge
+    def blade_point(self, offset: float, across: float = 0.0) -> np.ndarray:
+        """The point ``offset`` m along q_i and ``across`` m sideways (n × q_i) from the centre."""
+        return self.centre + offset * self.axis + across * np.cross(self.normal, self.axis)
+
+    def lever(self, offset: float, across: float = 0.0) -> float:
+        """Distance from the hinge axis of the blade point ``offset`` m along q_i (and
+        ``across`` m sideways) from the centre."""
+        v = self.blade_point(offset, across) - self.hinge
         a = self.hinge_axis
         return float(np.linalg.norm(v - (v @ a) * a))
 
@@ -112,8 +116,7 @@ class LeafModel:
         a blade hanging from a hinge that projects tipward of the point (a drooping leaf on a
         long petiole) it is < 0: +β moves the point toward −normal, and a ring below would
         follow the arc away from the blade."""
-        v_ax = np.cross(self.normal, self.axis)
-        p = self.centre + offset * self.axis + across * v_ax
+        p = self.blade_point(offset, across)
         return float(self.normal @ np.cross(self.hinge_axis, p - self.hinge))
 
 
@@ -594,11 +597,7 @@ def push_ratio(leaf: LeafModel, offset: float, across: float = 0.0) -> float:
     """|normal rate| / lever at a blade point, in [0, 1]: the share of the point's motion about
     the hinge that is along the blade normal — what the ring can push; the rest it slides along
     the blade (the true blade then creeps along the ring toward its tip or base)."""
-    v_ax = np.cross(leaf.normal, leaf.axis)
-    v = leaf.centre + offset * leaf.axis + across * v_ax - leaf.hinge
-    a = leaf.hinge_axis
-    r = float(np.linalg.norm(v - (v @ a) * a))
-    return abs(leaf.normal_rate(offset, across)) / max(r, 1e-9)
+    return abs(leaf.normal_rate(offset, across)) / max(leaf.lever(offset, across), 1e-9)
 
 
 def paper_distance(length: float) -> float:
