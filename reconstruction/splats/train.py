@@ -319,3 +319,17 @@ def reconstruct(capture_dir: str | Path, out_dir: str | Path,
     (out / "metrics.json").write_text(json.dumps(doc, indent=2))
     return doc
 
+
+def metrics_beside(ply: str | Path) -> dict | None:
+    """The ``metrics.json`` that :func:`reconstruct` wrote beside ``ply`` (None if there is
+    none): what the model was trained with, for the code that reads the model later."""
+    m = Path(ply).parent / "metrics.json"
+    if not m.exists():
+        return None
+    try:
+        doc = json.loads(m.read_text())
+    except ValueError as e:
+        raise ValueError(f"{m}: not a reconstruction metrics file ({e})") from None
+    if not isinstance(doc, dict):
+        raise ValueError(f"{m}: not a reconstruction metrics file (not a JSON object)")
+    return doc

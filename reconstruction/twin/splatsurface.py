@@ -107,15 +107,15 @@ def fit_settings(path: str | Path) -> tuple[float, bool]:
     area error 12.7 %, width 0.51 cm, 85.8 of 109 leaves detected; as fitted: 8.0 %, 0.33 cm,
     87.4; models fitted at 0.3 classic rendered at 0.1 antialiased: detected 85.0 → 77.4,
     length 1.06 → 1.34 cm."""
-    import json
-
     from reconstruction.splats.render import DEFAULT_EPS2D, DEFAULT_RASTERIZE_MODE
+    from reconstruction.splats.train import metrics_beside
 
-    m = Path(path).parent / "metrics.json"
-    if not m.exists():
+    doc = metrics_beside(path)
+    if doc is None:
         return float(DEFAULT_EPS2D), DEFAULT_RASTERIZE_MODE == "antialiased"
+    m = Path(path).parent / "metrics.json"
     try:
-        cfg = json.loads(m.read_text()).get("config", {})
+        cfg = doc.get("config", {})
         eps2d = float(cfg.get("eps2d", DEFAULT_EPS2D))
     except (ValueError, AttributeError, TypeError) as e:
         raise ValueError(f"{m}: not a reconstruction metrics file ({e})") from None

@@ -87,12 +87,11 @@ def splats_file(splats: Path, name: str) -> Path | None:
 
 def _recon_settings(ply: Path) -> dict:
     """What the reconstruction was trained with (its metrics.json beside the PLY), if there."""
-    import json
+    from reconstruction.splats.train import metrics_beside
 
-    m = Path(ply).parent / "metrics.json"
+    d = metrics_beside(ply)
     out = {"file": str(ply)}
-    if m.exists():
-        d = json.loads(m.read_text())
+    if d is not None:
         h = d.get("heldout", {})
         out.update({k: d.get(k) for k in ("capture", "iterations", "gaussians", "resolution",
                                           "train_views", "wall_seconds")})
