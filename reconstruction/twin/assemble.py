@@ -148,6 +148,7 @@ def _plant_parts(p_W, colors, plant_idx, add, extend, comps, frame) -> tuple[boo
     else:
         order_d = np.full(nv, np.inf)
     pt_vox = vc.point_voxel
+    radii = skeleton.surface_radii(sk, q, pt_vox)  # the tubes' own radii (obstacles)
     # stems: main path by heaviest subtree from the root node, chains otherwise
     node_chain = {}
     for ci, ch in enumerate(sk.chains):
@@ -178,7 +179,7 @@ def _plant_parts(p_W, colors, plant_idx, add, extend, comps, frame) -> tuple[boo
                  for nd in sk.chains[ci].nodes]
         nodes = sorted(set(nodes), key=lambda nd: float(sk.node_xyz[nd, 2]))
         k = add("main_stem", plant_idx[main_vox[pt_vox]],
-                polyline=Polyline(sk.node_xyz[nodes], sk.node_radius[nodes]),
+                polyline=Polyline(sk.node_xyz[nodes], radii[nodes]),
                 order=float(order_d[main_vox].min()) if stems else 0.0, parent=None)
         for ci in main_chains:
             chain_key[ci] = k
@@ -202,7 +203,7 @@ def _plant_parts(p_W, colors, plant_idx, add, extend, comps, frame) -> tuple[boo
         if ch.parent is not None:  # start the polyline where it leaves its parent
             nodes = [sk.chains[ch.parent].nodes[-1]] + nodes
         k = add("side_stem", plant_idx[vox[pt_vox]],
-                polyline=Polyline(sk.node_xyz[nodes], sk.node_radius[nodes]),
+                polyline=Polyline(sk.node_xyz[nodes], radii[nodes]),
                 order=float(order_d[vox].min()), parent_chain=ch.parent)
         chain_key[ci] = k
     for c in comps:

@@ -109,3 +109,48 @@ def _chains(parent: np.ndarray) -> list[Chain]:
         for kid in kids[nodes[-1]]:
             stack.append((kid, ci))
     return chains
+
+
+def surface_radii(sk: Skeleton, points: np.ndarray, point_voxel: np.ndarray) -> np.ndarray:
+    """Each node's tube radius from the points on the tube's surface: the median distance of
+    the node's points from the local centre line (through the node, along the line joining its
+    neighbours), then the median over the node and its chain neighbours.
+
+    Why not ``node_radius``: that is the spread of voxel centroids about the node, which counts
+    the level set's length along the tube (STEP) and the voxel size, and so reads a 1.2 mm
+    petiole as about 3 mm.  The plan's collision obstacles are these tubes, so an inflated
+    radius blocks tool poses that are free.  The window median drops the spike at a fork,
+    whose level-set piece holds the start of every branch."""
+    k = len(sk.node_xyz)
+    out = np.array(sk.node_radius, float, copy=True)
+    if k == 0:
+        return out
+    pv = np.asarray(point_voxel)
+    pt_node = np.where(pv >= 0, sk.voxel_node[np.clip(pv, 0, None)], -1)
+    order = np.argsort(pt_node, kind="stable")
+    bounds = np.searchsorted(pt_node[order], np.arange(k + 1))
+    kids = [[] for _ in range(k)]
+    for i, p in enumerate(sk.node_parent):
+        if p >= 0:
+            kids[p].append(i)
+    raw = np.full(k, np.nan)
+    for i in range(k):
+        P = np.asarray(points, float)[order[bounds[i]:bounds[i + 1]]]
+        if len(P) < 3:
+            continue
+        prev = sk.node_xyz[sk.node_parent[i]] if sk.node_parent[i] >= 0 else sk.node_xyz[i]
+        nxt = sk.node_xyz[kids[i][0]] if kids[i] else sk.node_xyz[i]
+        t = nxt - prev
+        if np.linalg.norm(t) < 1e-9:  # a lone node: the points' own main axis
+            t = np.linalg.svd(P - P.mean(0), full_matrices=False)[2][0]
+        t = t / np.linalg.norm(t)
+        off = P - sk.node_xyz[i]
+        perp = off - np.outer(off @ t, t)
+        raw[i] = float(np.median(np.linalg.norm(perp, axis=1)))
+    for i in range(k):
+        window = [i] + kids[i] + ([int(sk.node_parent[i])] if sk.node_parent[i] >= 0 else [])
+        vals = raw[window]
+        vals = vals[np.isfinite(vals)]
+        if len(vals):
+            out[i] = max(float(np.median(vals)), MIN_RADIUS)
+    return out
