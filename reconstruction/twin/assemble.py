@@ -10,7 +10,16 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
-from reconstruction.twin import attach, detect, normsplit, segment, skeleton, splatsurface, tipblade
+from reconstruction.twin import (
+    attach,
+    detect,
+    normsplit,
+    rejoin,
+    segment,
+    skeleton,
+    splatsurface,
+    tipblade,
+)
 from reconstruction.twin.frame import fit_frame
 from reconstruction.twin.loading import Cloud
 from reconstruction.twin.measure import measure_leaf
@@ -214,13 +223,20 @@ def _plant_parts(p_W, colors, plant_idx, add, extend, comps, frame) -> tuple[boo
     tube_idx = np.nonzero(tube)[0]
     tips = [ch.nodes[-1] for ch in sk.chains if not ch.children]
     node_tree = cKDTree(sk.node_xyz) if len(sk.node_xyz) else None
+    node_order = np.full(len(sk.node_xyz), np.inf)  # geodesic distance from the root
+    on = sk.voxel_node >= 0
+    np.minimum.at(node_order, sk.voxel_node[on], order_d[on])
     if stems:  # petiole ends of real tube structures, not of specks beside a blade
         roots = np.array([attach.root_of(sk, t) for t in tips], dtype=np.int64)
         all_roots = np.array([attach.root_of(sk, i) for i in range(len(sk.node_xyz))])
         size = np.bincount(all_roots, minlength=len(sk.node_xyz))
-        reg = attach.split_touching(vc, reg, sk, [t for t, r in zip(tips, roots, strict=True)
+        cut = attach.split_touching(vc, reg, sk, [t for t, r in zip(tips, roots, strict=True)
                                             if size[r] >= attach.MIN_TUBE_NODES])
-        reg = normsplit.split_by_normals(vc, reg)  # touching leaves no petiole end split
+        joined = rejoin.join_cells(vc, reg, cut)  # cuts through one blade (false petiole ends)
+        split = normsplit.split_by_normals(vc, joined)  # touching leaves no petiole end split
+        # a blade cut by a false petiole end whose other part normsplit then took from the
+        # blade beyond it: join those parts too, never undoing normsplit's own cuts
+        reg = rejoin.join_cells(vc, reg, split, apart=joined)
     for r in np.unique(reg[reg >= 0]):
         vox = reg == r
         vi = np.nonzero(vox)[0]
@@ -230,7 +246,7 @@ def _plant_parts(p_W, colors, plant_idx, add, extend, comps, frame) -> tuple[boo
             dd, jj = tree_t.query(vc.centres[vi], distance_upper_bound=segment.LINK * 1.5)
             hit = np.isfinite(dd)
             if hit.any():
-                contact = attach.petiole_end(vc.centres[vi], sk, tips)
+                contact = attach.petiole_end(vc.centres[vi], sk, tips, node_order)
                 if contact is None:
                     contact = attach.pick_contact(vc.centres[vi], vc.centres[tube_idx[jj[hit]]])
                 tv = tube_idx[jj[hit]]

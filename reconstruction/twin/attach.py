@@ -88,15 +88,27 @@ def tip_nearer_root(m, centres: np.ndarray, geo: np.ndarray) -> bool:
     return bool(np.isfinite(gb) and np.isfinite(gt) and gt + 0.01 < gb)
 
 
-def petiole_end(blade: np.ndarray, sk, tips: list[int]) -> np.ndarray | None:
+def petiole_end(blade: np.ndarray, sk, tips: list[int],
+                node_order: np.ndarray | None = None) -> np.ndarray | None:
     """The tip of a tube that ends at this blade (a petiole ends where the blade begins):
-    the closest such tip within PETIOLE_END of the blade, or None."""
+    of the tips within PETIOLE_END of the blade, the one nearest the plant's root along the
+    plant (``node_order``, geodesic distance per skeleton node), else the closest; None if
+    no tip is that close.  Why the nearest along the plant: on reconstructed surfaces several
+    tube ends reach one blade (a midrib ridge or a fold read as tube, a speck beside it);
+    the petiole is the way in from the stem, and the others lie farther along."""
     if not tips:
         return None
     t = sk.node_xyz[tips]
     d, _ = cKDTree(blade).query(t)
-    k = int(np.argmin(d))
-    return t[k] if d[k] <= PETIOLE_END else None
+    near = np.nonzero(d <= PETIOLE_END)[0]
+    if not len(near):
+        return None
+    k = int(near[np.argmin(d[near])])
+    if node_order is not None:
+        o = node_order[np.asarray(tips)[near]]
+        if np.isfinite(o).any():
+            k = int(near[np.argmin(np.where(np.isfinite(o), o, np.inf))])
+    return t[k]
 
 
 def stem_offset(blade: np.ndarray, sk, node_tree) -> float:
