@@ -17,7 +17,11 @@ MIN_POINTS = 15
 MIN_EXTENT, MAX_EXTENT = 0.005, 0.6  # m, leaf sizes we accept
 MAX_GLOBAL_THICKNESS = 0.35  # sqrt(λ3/λ1) of the whole region: a sheet, however bent
 NOISE_EXTENT = 10.0  # a leaf is at least this many times longer than the surface spread
-NEAR_STEM = 0.02  # m: a blade this close to the stem structure counts as attached
+# m: a blade this close to the stem structure counts as attached — a reconstruction can lose
+# a thin petiole whole, leaving its blade up to the petiole's length from the stem: this
+# covers the presets' short petioles (0.3-3.2 cm); a blade whose long petiole was lost lies
+# farther out and is not told from a loose fragment (not handled)
+NEAR_STEM = 0.035
 # a small patch hugging the tube skeleton is the bulge where a petiole joins a stem (on
 # reconstructed surfaces: 1–3 cm long, median 1–6 mm off the skeleton's surface); the
 # presets' small leaves (1–2.5 cm) stand ≥ 5.5 mm off it in sampled clouds

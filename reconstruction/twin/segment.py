@@ -48,13 +48,27 @@ def voxel_features(points: np.ndarray, colors: np.ndarray | None) -> VoxelCloud:
     ev, evec, _, _ = ball_pca(cen, BALL, pairs=tree.query_pairs(BALL, output_type="ndarray"))
     spread = float(np.median(np.sqrt(ev[:, 2]))) if len(ev) else 0.0
     ball = float(np.clip(BALL + BALL_PER_SPREAD * (spread - CLEAN_SPREAD), BALL, MAX_BALL))
+    sheet = _sheet(ev)
     if ball > BALL * 1.05:  # a noisy cloud: a wider ball keeps blades flat against the noise
+        ev0, evec0, sheet0 = ev, evec, sheet
         ev, evec, _, _ = ball_pca(cen, ball, pairs=tree.query_pairs(ball, output_type="ndarray"))
-    r32 = ev[:, 2] / np.maximum(ev[:, 1], 1e-12)
-    r21 = ev[:, 1] / np.maximum(ev[:, 0], 1e-12)
-    sheet = (r32 < FLAT) & (r21 > SPREAD)
+        sheet = _sheet(ev)
+        # ... but it also spans two blades stacked closer than its radius, or a blade and
+        # the stem beside it, and sees no sheet there.  Noise only makes a sheet look
+        # thicker, so a voxel flat at the base ball is a sheet whatever the noise: it keeps
+        # its base-ball geometry (the spread's median is often a stem's, not the noise)
+        keep = sheet0 & ~sheet
+        ev[keep], evec[keep] = ev0[keep], evec0[keep]
+        sheet |= sheet0
     pairs = tree.query_pairs(LINK, output_type="ndarray")
     return VoxelCloud(cen, col, inv, cnt, ev, evec[:, :, 2], evec[:, :, 0], sheet, pairs)
+
+
+def _sheet(ev: np.ndarray) -> np.ndarray:
+    """Flat (λ3/λ2 < FLAT) and two-dimensional (λ2/λ1 > SPREAD) balls."""
+    r32 = ev[:, 2] / np.maximum(ev[:, 1], 1e-12)
+    r21 = ev[:, 1] / np.maximum(ev[:, 0], 1e-12)
+    return (r32 < FLAT) & (r21 > SPREAD)
 
 
 def components(n: int, pairs: np.ndarray, keep_edge: np.ndarray | None = None,

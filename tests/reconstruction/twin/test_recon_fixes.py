@@ -1,6 +1,6 @@
 """Reconstruction-surface failure cases: a blade whose petiole hint lies in its middle, a blade
 whose narrow base was read as tube, a pot wall that fades out below its true bottom, a stem
-chain of one skeleton node."""
+chain of one skeleton node, a blade whose short petiole was lost."""
 
 import numpy as np
 
@@ -73,3 +73,43 @@ def test_a_one_node_stem_gets_a_centre_line_through_its_points():
     assert 0.017 < np.linalg.norm(d) < 0.021
     two = Polyline(pts[:2].copy(), np.array([0.002, 0.002]))
     assert _centre_line(two, pts) is two  # a real centre line is left alone
+
+
+def test_a_blade_whose_short_petiole_was_lost_is_still_a_leaf():
+    # a 6 × 3 cm blade 3 cm from the nearest tube (the reconstruction lost its petiole)
+    from reconstruction.twin import detect
+
+    rng = np.random.default_rng(0)
+    u = rng.uniform(-1, 1, (4000, 2))
+    u = u[(u ** 2).sum(1) <= 1]
+    pts = np.c_[0.03 * u[:, 0], 0.015 * u[:, 1], rng.normal(0, 3e-4, len(u))]
+
+    def score(dist):
+        return detect.leaf_score(detect.Segment(0, pts, "blade", attached=False,
+                                                stem_distance=dist, stem_offset=dist), True)
+
+    assert score(0.03) > 0
+    assert score(0.06) == 0  # farther than a short petiole reaches: a loose fragment
+
+
+def test_two_blades_stacked_closer_than_the_widened_ball_stay_sheets():
+    # thin stems make up most of the cloud, so the median spread (a stem's) widens the ball
+    # past the 9 mm between two stacked blades; at the base ball they are flat
+    from reconstruction.twin import segment
+
+    rng = np.random.default_rng(0)
+
+    def blade(z, n=3000):
+        u = rng.uniform(-1, 1, (2 * n, 2))
+        u = u[(u ** 2).sum(1) <= 1][:n]
+        return np.c_[0.03 * u[:, 0], 0.015 * u[:, 1], z + rng.normal(0, 2e-4, len(u))]
+
+    def stem(x, n=6000, r=0.0025):
+        t, h = rng.uniform(0, 2 * np.pi, n), rng.uniform(-0.1, 0.1, n)
+        return np.c_[x + r * np.cos(t), r * np.sin(t), h]
+
+    pts = np.concatenate([blade(0.0), blade(0.009), stem(0.05), stem(0.07), stem(-0.05)])
+    vc = segment.voxel_features(pts, None)
+    on_blade = np.abs(vc.centres[:, 0]) < 0.025
+    assert vc.sheet[on_blade].mean() > 0.95
+    assert vc.sheet[~on_blade].mean() < 0.15  # the stems stay tubes
