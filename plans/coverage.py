@@ -494,6 +494,10 @@ class CoveragePrediction:
     rest_coverage: float = float("nan")  # C with the leaf at rest (masks=True only)
     leaf_pixel_area: np.ndarray | None = None  # (H, W) m² per pixel of either side, leaf only
     change_mask: np.ndarray | None = None  # (H, W) bool, pixels the motion changes (any part)
+    # (H, W) bool, pixels where the tool is the first thing seen (masks=True with tool parts):
+    # the measurement must not take the tool's arrival for the leaf's change
+    tool_mask: np.ndarray | None = None
+    px_per_m: float = float("nan")  # image scale at the leaf: f / its depth (masks=True)
     motion: LeafMotion | None = None
     notes: list[str] = field(default_factory=list)
     # the same prediction for the leaf turned by another angle about the same hinge (masks on,
@@ -619,8 +623,12 @@ def predict_coverage(twin, leaf_id: int, motion: LeafMotion | None, T_cam_plant,
     leaf_mask = np.zeros((H, W_), bool)
     px_area = np.zeros((H, W_), np.float64)
     notes = []
-    leaf_px = change = None
+    leaf_px = change = tool_px = None
+    px_per_m = float("nan")
     if masks:
+        z = (V @ T_cam_plant[:3, :3].T + T_cam_plant[:3, 3])[:, 2]
+        if np.any(z > 1e-3):
+            px_per_m = float(0.5 * (intrinsics.fx + intrinsics.fy) / np.median(z[z > 1e-3]))
         leaf_mask, vis_mask, leaf_px = _render_leaf(scene, leaf_id, V, n_top, T_cam_plant,
                                                     intrinsics, side)
         if T_leaf is not None:  # what the motion changes in the image (leaf and neighbours)
@@ -630,6 +638,10 @@ def predict_coverage(twin, leaf_id: int, motion: LeafMotion | None, T_cam_plant,
                 (cid, Vc, Fc) for cid, (Vc, Fc) in geo.meshes.items() if cid != leaf_id])
             change = _cast_ids(scene, box, T_cam_plant, intrinsics) != _cast_ids(
                 rest_scene, box, T_cam_plant, intrinsics)
+        Vt = [p[1] for p in parts if p[0] == TOOL_ID and len(p[1])]
+        if Vt:  # the tool where nothing is in front of it (one ray per pixel of its box)
+            tool_px = _cast_ids(scene, _box(np.concatenate(Vt), T_cam_plant, intrinsics),
+                                T_cam_plant, intrinsics) == TOOL_ID
         px_area = np.where(vis_mask, leaf_px, 0.0)
         a_px = float(px_area.sum())
         if a_px > 0 and coverage > 0:
@@ -644,8 +656,8 @@ def predict_coverage(twin, leaf_id: int, motion: LeafMotion | None, T_cam_plant,
     out = CoveragePrediction(coverage, side, leaf_area, vis_mask, leaf_mask, px_area, occ,
                              leaf_id=int(leaf_id), facing=float(w[facing].sum() / leaf_area),
                              in_image=float(w[inside].sum() / leaf_area),
-                             leaf_pixel_area=leaf_px, change_mask=change, motion=motion,
-                             notes=notes)
+                             leaf_pixel_area=leaf_px, change_mask=change, tool_mask=tool_px,
+                             px_per_m=px_per_m, motion=motion, notes=notes)
     if masks and rest:  # the leaf at rest: what the before image shows, what a slip leaves
         r = out if T_leaf is None else predict_coverage(
             twin, leaf_id, None, T_cam_plant, intrinsics, side, spacing=spacing, rest=False)

@@ -6,7 +6,10 @@ what the leaf's two sides look like (colours learned from this image pair: the h
 where the prediction shows it, the other side where the before image shows the leaf at rest)
 and what surface area a pixel stands for.  With a before image, only pixels that changed can
 be the newly revealed side: the scene around the leaf stands still, so a neighbour's underside
-that was already in view is not counted.
+that was already in view is not counted.  The tool the arm holds is in the after image too:
+the twin's tool (fitted to what changed) is no change of the leaf, and its colours are not the
+hidden side's.  The leaf's turn is fitted to the change, and the moved leaf's place with it (the
+twin's hinge is not the true one, so the leaf lands centimetres from the twin's).
 
 Pixels are classified by nearest neighbours in Lab colour among three classes — hidden side,
 the leaf's other side, everything else — then cleaned (opening, components that touch the
@@ -42,6 +45,11 @@ NOVEL_LEVEL = 12.0  # Lab units from every sample of the leaf's known side: the 
 DEEP_PX = 8  # this deep inside the predicted hidden side a pixel counts even if it is still
 FIT_SPAN_DEG = 20.0  # the turn is searched this far either side of the planned one
 SHIFT_PX = 12  # and the image shift (registration error) this far, then a quarter of it
+HINGE_ERROR = 0.05  # m: the twin's hinge (its petiole's start) may be this far from the true
+# one (measured 10–60 mm above the true attachment); the moved leaf is searched that far
+TOOL_SHIFT_PX = 6  # the twin's tool lands 2–6 px (1–3 mm) from where the image shows it:
+# searched this far; it does not move with the leaf's registration (the arm placed it)
+TOOL_PX = 2  # and then widened by this much: its outline's anti-aliasing and the change blur
 
 
 @dataclass
@@ -136,19 +144,29 @@ def measure_coverage(image_rgb: np.ndarray, prediction: CoveragePrediction, *,
                                 ["the twin puts the leaf outside the image: nothing to measure"])
     rng = np.random.default_rng(seed)
     f_after = _lab(after)
+    # the tool, held where the twin says (not moved by the leaf's fitted shift: the arm placed
+    # it): its arrival is no change of the leaf, and what it covers is not seen (nor counted)
+    tool = pred.tool_mask if pred.tool_mask is not None else np.zeros(shape, bool)
     changed = np.ones(shape, bool)
     f_before = None
     if before is not None:
         f_before = _lab(before)
         changed = _changed(_lab(after, blur=True), _lab(before, blur=True))
+        if tool.any():
+            tool, tool_note = _fit_tool(tool, changed)
+            notes.append(tool_note)
+    near_tool = _dilate(tool, TOOL_PX) if tool.any() else tool
+    changed &= ~near_tool
+    if before is not None:
         roi0 = _dilate(pred.leaf_mask | rest, margin_px)
         if (changed & roi0).sum() < MIN_SAMPLES:
             rc = pred.rest_coverage if np.isfinite(pred.rest_coverage) else 0.0
             return MeasuredCoverage(float(rc), rest_vis.copy(),
-                                    ["nothing changed near the leaf: it did not move (slipped "
-                                     "or was never touched); the twin's coverage at rest"])
+                                    notes + ["nothing changed near the leaf: it did not move "
+                                             "(slipped or was never touched); the twin's "
+                                             "coverage at rest"])
         if pred.repredict is not None and pred.motion is not None:
-            pred, fit_note = _fit_turn(pred, changed, rest, margin_px)
+            pred, fit_note = _fit_turn(pred, changed, rest, margin_px, near_tool)
             notes.append(fit_note)
             rest = pred.rest_leaf_mask if pred.rest_leaf_mask is not None else pred.leaf_mask
             if pred.rest_visible_mask is not None:
@@ -156,16 +174,21 @@ def measure_coverage(image_rgb: np.ndarray, prediction: CoveragePrediction, *,
     prior = pred.leaf_mask | rest
     roi = _dilate(prior, margin_px)
     cand = roi & changed
-    # colour samples of the three classes: hidden side, the leaf's other side, the rest
+    # colour samples of the three classes: hidden side, the leaf's other side, the rest (with
+    # the tool's colours from where the leaf cannot be in front of it, beyond the search
+    # margin: nearer, the leaf may cover pixels where the twin sees the tool)
+    tool_only = _erode(tool, 1) & ~roi
     oth_side = pred.leaf_mask & ~pred.visible_mask
     if f_before is not None:
         vis_s = np.concatenate([_pick(f_before, _erode(rest & ~rest_vis, 2), rng),
                                 _pick(f_after, _erode(oth_side, 2) & cand, rng)])
         oth_s = np.concatenate([_pick(f_after, roi & ~_dilate(pred.leaf_mask, 4), rng),
-                                _pick(f_before, roi & ~_dilate(rest, 4), rng)])
+                                _pick(f_before, roi & ~_dilate(rest, 4), rng),
+                                _pick(f_after, tool_only, rng)])
     else:
         vis_s = _pick(f_after, _erode(oth_side, 2), rng)
-        oth_s = _pick(f_after, roi & ~_dilate(prior, margin_px // 2), rng)
+        oth_s = np.concatenate([_pick(f_after, roi & ~_dilate(prior, margin_px // 2), rng),
+                                _pick(f_after, tool_only, rng)])
     # (away from the edges of what changed too: an edge is half something that stood still)
     hid = _pick(f_after, _erode(pred.visible_mask, 2) & _erode(cand, 2), rng)
     if len(hid) < MIN_SAMPLES and f_before is not None:
@@ -181,9 +204,10 @@ def measure_coverage(image_rgb: np.ndarray, prediction: CoveragePrediction, *,
     # the hidden side can only be where the (fitted) leaf is, a few pixels either way; in a ring
     # around it only where the image changed (the leaf moved in) and no pushed neighbour went
     core = roi & _dilate(pred.leaf_mask, SLACK_PX)
-    if before is not None:  # a still pixel is a neighbour that was there, unless deep inside
-        core &= changed | _erode(pred.visible_mask, DEEP_PX)
-    ring = roi & _dilate(pred.leaf_mask, RING_PX) & changed & ~core
+    if before is not None:  # a still pixel is a neighbour that was there, unless deep inside;
+        # beside the tool the change test is blind: the colours decide there
+        core &= changed | _erode(pred.visible_mask, DEEP_PX) | near_tool
+    ring = roi & _dilate(pred.leaf_mask, RING_PX) & (changed | near_tool) & ~core
     if pred.change_mask is not None:
         ring &= ~(pred.change_mask & ~_dilate(pred.leaf_mask | rest, SLACK_PX))
     mask = np.zeros(shape, bool)
@@ -206,6 +230,18 @@ def measure_coverage(image_rgb: np.ndarray, prediction: CoveragePrediction, *,
     # green): close over them, within where the side may be, then drop specks
     mask = cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_CLOSE, _disk(VEIN_PX)).astype(bool)
     mask &= core | ring
+    # where the twin puts the tool the tool is the prior: a pixel there is the hidden side only
+    # if its colour is clearly the hidden side's, not the tool's (the leaf may be in front of
+    # the tool where the twin's leaf is not)
+    ys, xs = np.nonzero(mask & near_tool)
+    if len(ys):
+        tool_s = _pick(f_after, tool_only, rng)
+        if len(tool_s) >= MIN_SAMPLES:
+            f = f_after[ys, xs]
+            drop = ~(_nearest(f, hid) < OTHER_RATIO * _nearest(f, tool_s))
+        else:
+            drop = np.ones(len(ys), bool)
+        mask[ys[drop], xs[drop]] = False
     mask = cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_OPEN, _disk(1)).astype(bool)
     area_px = _area_per_pixel(pred)
     area = float(area_px[mask].sum())
@@ -237,14 +273,26 @@ def _shifted(p: CoveragePrediction, dx: int, dy: int) -> CoveragePrediction:
         leaf_pixel_area=_shift(p.leaf_pixel_area, dx, dy),
         change_mask=_shift(p.change_mask, dx, dy),
         rest_leaf_mask=_shift(p.rest_leaf_mask, dx, dy),
-        rest_visible_mask=_shift(p.rest_visible_mask, dx, dy))
+        rest_visible_mask=_shift(p.rest_visible_mask, dx, dy))  # the tool: the arm's
+
+
+def _shifted_leaf(p: CoveragePrediction, dx: int, dy: int) -> CoveragePrediction:
+    """The moved leaf's images (not the leaf at rest, not the rest of the change) moved by
+    (dx, dy): what an error in the hinge's place does (the leaf turns about another point)."""
+    if dx == 0 and dy == 0:
+        return p
+    return dataclasses.replace(
+        p, visible_mask=_shift(p.visible_mask, dx, dy), leaf_mask=_shift(p.leaf_mask, dx, dy),
+        pixel_area=_shift(p.pixel_area, dx, dy),
+        leaf_pixel_area=_shift(p.leaf_pixel_area, dx, dy))
 
 
 def _fit_turn(pred: CoveragePrediction, changed: np.ndarray, rest: np.ndarray,
-              margin_px: int) -> tuple[CoveragePrediction, str]:
-    """The prediction re-made at the turn angle, and moved by the image shift, whose change
-    (leaf and pushed neighbours, moved and uncovered) best covers what changed in the image:
-    scans of the angle about the planned one and of the shift (registration error), twice."""
+              margin_px: int, near_tool: np.ndarray) -> tuple[CoveragePrediction, str]:
+    """The prediction re-made at the turn angle, moved by the image shift (registration
+    error) and its moved leaf by a further shift (hinge error), whose change (leaf and pushed
+    neighbours, moved and uncovered) best covers what changed in the image: scans of the
+    angle about the planned one, of the shift, then of the hinge shift, then refined."""
     a0 = float(pred.motion.angle)
     roi = _dilate(pred.leaf_mask | rest, 2 * margin_px)
     obs = changed & roi
@@ -258,10 +306,14 @@ def _fit_turn(pred: CoveragePrediction, changed: np.ndarray, rest: np.ndarray,
                                            rest_coverage=pred.rest_coverage)
         return cache[a]
 
-    def score(a: float, dx: int, dy: int) -> float:
+    def score(a: float, dx: int, dy: int, hx: int = 0, hy: int = 0) -> float:
         p = at(a)
-        m = p.change_mask if p.change_mask is not None else p.leaf_mask | rest
-        m = _shift(m, dx, dy) & roi
+        if p.change_mask is None:
+            m = _shift(p.leaf_mask | rest, dx, dy)
+        else:  # the moved leaf's part of the change moves with the hinge error too
+            m = _shift(p.change_mask & ~p.leaf_mask, dx, dy) | _shift(
+                p.change_mask & p.leaf_mask, dx + hx, dy + hy)
+        m &= roi & ~near_tool  # the tool stays where the arm put it
         return float((m & obs).sum() / max((m | obs).sum(), 1))
 
     span = max(np.radians(FIT_SPAN_DEG), 0.5 * abs(a0))
@@ -277,10 +329,42 @@ def _fit_turn(pred: CoveragePrediction, changed: np.ndarray, rest: np.ndarray,
         _, best, dx, dy = max((score(a, dx + u, dy + v), a, dx + u, dy + v)
                               for a in best + np.linspace(-span, span, 9)
                               for u in (-r, 0, r) for v in (-r, 0, r))
-    sc = score(best, dx, dy)
+    # the hinge: a turn by a about a point e from the twin's moves the leaf by 2 e sin(a/2)
+    hx = hy = 0
+    reach = 2 * HINGE_ERROR * abs(np.sin(best / 2)) * pred.px_per_m
+    if np.isfinite(reach) and reach >= 2:
+        step = max(int(round(reach / 4)), 1)
+        k = int(round(reach / step))
+        _, hx, hy = max((score(best, dx, dy, u * step, v * step), u * step, v * step)
+                        for u in range(-k, k + 1) for v in range(-k, k + 1))
+        while step > 1:
+            step = max(step // 2, 1)
+            _, hx, hy = max((score(best, dx, dy, hx + u, hy + v), hx + u, hy + v)
+                            for u in (-step, 0, step) for v in (-step, 0, step))
+        _, best, hx, hy = max((score(a, dx, dy, hx + u, hy + v), a, hx + u, hy + v)
+                              for a in best + np.linspace(-span, span, 5)
+                              for u in (-1, 0, 1) for v in (-1, 0, 1))
+    sc = score(best, dx, dy, hx, hy)
     note = (f"leaf turn fitted to the image: {np.degrees(best):.1f}° (planned "
-            f"{np.degrees(a0):.1f}°), shift ({dx}, {dy}) px, overlap {sc:.2f}")
-    return _shifted(at(best), dx, dy), note
+            f"{np.degrees(a0):.1f}°), shift ({dx}, {dy}) px, the moved leaf ({hx}, {hy}) px "
+            f"more, overlap {sc:.2f}")
+    return _shifted_leaf(_shifted(at(best), dx, dy), hx, hy), note
+
+
+def _fit_tool(tool: np.ndarray, changed: np.ndarray) -> tuple[np.ndarray, str]:
+    """The twin's tool moved by the image shift (within TOOL_SHIFT_PX) that puts most of it
+    on pixels that changed: the tool arrived between the two images, so all of it changed."""
+    ys, xs = np.nonzero(tool)
+    r = TOOL_SHIFT_PX
+    y0, y1 = max(ys.min() - r, 0), min(ys.max() + r + 1, tool.shape[0])
+    x0, x1 = max(xs.min() - r, 0), min(xs.max() + r + 1, tool.shape[1])
+    t, c = tool[y0:y1, x0:x1], changed[y0:y1, x0:x1]
+    _, dx, dy = max(((_shift(t, u, v) & c).sum() - 0.01 * (abs(u) + abs(v)), u, v)
+                    for u in range(-r, r + 1) for v in range(-r, r + 1))
+    on = (_shift(t, dx, dy) & c).sum() / max(t.sum(), 1)
+    return _shift(tool, dx, dy), (f"tool fitted to the image: shift ({dx}, {dy}) px, "
+                                  f"{100 * on:.0f}% of it on changed pixels")
+
 
 def _changed(f_after: np.ndarray, f_before: np.ndarray) -> np.ndarray:
     """Pixels whose colour changed (not just their shading) between the two images."""

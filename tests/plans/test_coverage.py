@@ -154,6 +154,25 @@ def test_the_tool_occludes_when_given():
     assert 0.0 < ring.occluders[TOOL_ID] < 0.5
 
 
+def test_the_tool_mask_is_where_the_tool_is_seen_first():
+    tw = twin_of(pot(), facing_leaf())
+    # a 12 mm rod across the leaf 5 cm in front of it, reaching 10 cm past it on both sides
+    rod = [(np.array([-0.1, -0.05, 0.2]), np.array([0.1, -0.05, 0.2]), 0.006)]
+    p = predict_coverage(tw, 10, None, cam_pose(), INTR, "top", tool_parts_W=rod)
+    t = p.tool_mask
+    assert t is not None and not (t & p.visible_mask).any()
+    # 0.2 m long at 0.45 m with f = 500 px: ~220 px wide (beyond the leaf), ~13 px tall
+    cols, rows = np.nonzero(t.any(0))[0], np.nonzero(t.any(1))[0]
+    assert 200 < cols.max() - cols.min() < 240 and 10 < len(rows) < 17
+    assert (t & p.leaf_mask).sum() == 0 and (t & ~p.leaf_mask).sum() > 2000
+    # behind the leaf it is seen only beside it
+    back = [(np.array([-0.1, 0.05, 0.2]), np.array([0.1, 0.05, 0.2]), 0.006)]
+    b = predict_coverage(tw, 10, None, cam_pose(), INTR, "top", tool_parts_W=back)
+    leaf_cols = np.nonzero(b.leaf_mask.any(0))[0]
+    assert b.tool_mask.any() and not b.tool_mask[:, leaf_cols.min() + 2:leaf_cols.max() - 2].any()
+    assert predict_coverage(tw, 10, None, cam_pose(), INTR, "top").tool_mask is None
+
+
 def test_a_leaf_out_of_view_has_no_coverage():
     lf = leaf(10, (0.9, 0.0, 0.2), (0, -1.0, 0), np.array([0.9, 0, 0.17]), (1, 0, 0), (0, 0, 1))
     p = predict_coverage(twin_of(pot(), lf), 10, None, cam_pose(), INTR, "top")

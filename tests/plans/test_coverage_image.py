@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from test_coverage import INTR, cam_pose, facing_leaf, pot, stem, twin_of
 
-from plans.coverage import LeafMotion, predict_coverage
+from plans.coverage import TOOL_ID, LeafMotion, predict_coverage
 from plans.coverage_image import measure_coverage
 
 TOP = (60, 110, 40)  # leaf top: darker green
@@ -93,3 +93,71 @@ def test_a_leaf_that_did_not_move_keeps_its_rest_coverage(scene):
     got = measure_coverage(still, pred, image_before=still)
     assert got.coverage == pred.rest_coverage == 0.0
     assert "did not move" in got.notes[0]
+
+
+DARK = (45, 45, 50)  # the ring tool
+
+
+def test_the_tool_arriving_is_no_change_of_the_leaf(scene):
+    # the ring came in front of the leaf, which slipped and stayed at rest: nothing revealed
+    tw, lf = scene
+    rng = np.random.default_rng(4)
+    m = LeafMotion(lf.base, np.array([1.0, 0, 0]), np.radians(140))
+    rod = [(np.array([-0.1, -0.05, 0.2]), np.array([0.1, -0.05, 0.2]), 0.006)]
+    pred = predict_coverage(tw, 10, m, cam_pose(), INTR, "underside", tool_parts_W=rod)
+    assert (pred.tool_mask & pred.rest_leaf_mask).sum() > 500
+    before = paint(pred, rng, at_rest=True)
+    after = paint(pred, rng, at_rest=True, extra=(pred.tool_mask, DARK))
+    got = measure_coverage(after, pred, image_before=before)
+    assert got.coverage == pred.rest_coverage == 0.0
+    assert "did not move" in got.notes[-1]
+
+
+def test_what_the_tool_hides_is_not_counted_and_its_pixels_are_not_the_leaf(scene):
+    # the leaf turned as planned, the ring's handle in front of its revealed side
+    tw, lf = scene
+    rng = np.random.default_rng(5)
+    m = LeafMotion(lf.base, np.array([1.0, 0, 0]), np.radians(140))
+    no_tool = predict_coverage(tw, 10, m, cam_pose(), INTR, "underside")
+    ys = np.nonzero(no_tool.visible_mask.any(1))[0]
+    z = 0.2 - 0.2 * (ys.mean() - INTR.cy) / INTR.fy  # on that row's ray 0.2 m from the camera
+    rod = [(np.array([-0.1, -0.3, z]), np.array([0.1, -0.3, z]), 0.003)]
+    pred = predict_coverage(tw, 10, m, cam_pose(), INTR, "underside", tool_parts_W=rod)
+    assert TOOL_ID in pred.occluders and pred.coverage < no_tool.coverage - 0.1
+    before = paint(pred, rng, at_rest=True)
+    # a tool about the colour of the hidden side (a grey ring in front of a greyish underside)
+    after = paint(pred, rng, extra=(pred.tool_mask, (125, 150, 100)))
+    got = measure_coverage(after, pred, image_before=before)
+    assert got.coverage == pytest.approx(pred.coverage, abs=0.03)
+    assert not (got.mask & pred.tool_mask).any()
+
+
+def test_the_tool_is_found_where_the_image_shows_it(scene):
+    # the twin's tool lands a few pixels off the real one (arm and calibration): no change
+    tw, lf = scene
+    rng = np.random.default_rng(6)
+    m = LeafMotion(lf.base, np.array([1.0, 0, 0]), np.radians(140))
+    rod = [(np.array([-0.1, -0.05, 0.2]), np.array([0.1, -0.05, 0.2]), 0.006)]
+    pred = predict_coverage(tw, 10, m, cam_pose(), INTR, "underside", tool_parts_W=rod)
+    real_tool = np.roll(pred.tool_mask, (-1, 4), axis=(0, 1))
+    before = paint(pred, rng, at_rest=True)
+    after = paint(pred, rng, at_rest=True, extra=(real_tool, DARK))
+    got = measure_coverage(after, pred, image_before=before)
+    assert got.coverage == 0.0 and "did not move" in got.notes[-1]
+    assert "shift (4, -1)" in got.notes[0]
+
+
+def test_the_moved_leaf_is_found_when_it_turned_about_another_hinge(scene):
+    # the twin's hinge 2 cm above the true one: the real leaf lands ~35 px from the twin's
+    tw, lf = scene
+    rng = np.random.default_rng(7)
+    x = np.array([1.0, 0, 0])
+    pred = predict_coverage(tw, 10, LeafMotion(lf.base, x, np.radians(140)), cam_pose(), INTR,
+                            "underside")
+    real = predict_coverage(tw, 10, LeafMotion(lf.base - [0, 0, 0.02], x, np.radians(140)),
+                            cam_pose(), INTR, "underside")
+    assert (real.visible_mask & pred.visible_mask).sum() < 0.5 * real.visible_mask.sum()
+    got = measure_coverage(paint(real, rng), pred, image_before=paint(real, rng, at_rest=True))
+    assert got.coverage == pytest.approx(real.coverage, abs=0.05)
+    iou = (got.mask & real.visible_mask).sum() / (got.mask | real.visible_mask).sum()
+    assert iou > 0.8
