@@ -198,9 +198,11 @@ def bottleneck(centres: np.ndarray) -> np.ndarray | None:
     return neck[1]
 
 
-def narrowest_cut(centres: np.ndarray) -> tuple[float, np.ndarray] | None:
+def narrowest_cut(centres: np.ndarray, min_links: float | None = None
+                  ) -> tuple[float, np.ndarray] | None:
     """(links per voxel of width, 0/1 per voxel) of the narrowest cut along the Fiedler order
-    (see :func:`bottleneck`); None for a small or sparse region or if ARPACK fails."""
+    (see :func:`bottleneck`); None for a small region, one with fewer than ``min_links``
+    links per voxel on average (default BOTTLENECK_MIN_LINKS), or if ARPACK fails."""
     n = len(centres)
     if n < 2 * MIN_PART_VOXELS:
         return None
@@ -208,7 +210,7 @@ def narrowest_cut(centres: np.ndarray) -> tuple[float, np.ndarray] | None:
     if fv is None:
         return None
     pr, f = fv
-    if 2.0 * len(pr) / n < BOTTLENECK_MIN_LINKS:
+    if 2.0 * len(pr) / n < (BOTTLENECK_MIN_LINKS if min_links is None else min_links):
         return None
     order = np.argsort(f, kind="stable")
     rank = np.empty(n, np.int64)

@@ -16,7 +16,8 @@ Measured on the cuts the petiole ends made on the eight presets (96-view reconst
 sampled plants at the preset seeds and at seed 0): cuts between two leaves have a union whose
 narrowest cut is ≤ 2.2 links per voxel of width (one at 2.2 with planes 50° apart); cuts
 through one leaf ≥ 2.5, planes ≤ 15° apart (one at 0.2: two cells bridged by a few links,
-joined through a third cell).
+joined through a third cell).  The neck is measured on sparse unions too (normsplit's density
+gate is for splitting): pepper-3 121's two halves, 8.7 links per voxel, read 3.9 and join.
 """
 
 from __future__ import annotations
@@ -81,8 +82,10 @@ def one_blade(vc: segment.VoxelCloud, va: np.ndarray, vb: np.ndarray) -> bool:
     """Whether two adjacent cells (voxel indices) are one blade: their union has no neck
     (its narrowest cut crosses more than normsplit.BOTTLENECK links per voxel of width) and
     their planes beside the seam are less than normsplit.MIN_ANGLE apart.  A union too small
-    or too sparse for the neck measure stays split."""
-    cut = normsplit.narrowest_cut(vc.centres[np.concatenate([va, vb])])
+    for the neck measure stays split.  A sparse one is measured all the same: its holes make
+    narrow cuts (they can only hide that the surface runs on, never invent it), so on a
+    sparse union the test errs towards keeping the cells apart, the safe side for a join."""
+    cut = normsplit.narrowest_cut(vc.centres[np.concatenate([va, vb])], min_links=0.0)
     if cut is None or cut[0] <= normsplit.BOTTLENECK:
         return False
     ang = seam_angle(vc, va, vb)

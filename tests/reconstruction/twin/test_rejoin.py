@@ -87,3 +87,28 @@ def test_the_petiole_end_is_the_tube_end_nearest_the_root_along_the_plant():
     assert np.allclose(attach.petiole_end(blade, sk, [0, 1], order), sk.node_xyz[0])
     far = SimpleNamespace(node_xyz=np.array([[-0.02, 0.01, 0.0]]))
     assert attach.petiole_end(blade, far, [0], np.array([0.1])) is None
+
+
+def _thinned(rng, pts, keep):
+    return pts[rng.random(len(pts)) < keep]
+
+
+def test_a_sparse_blade_cut_by_a_false_petiole_end_is_joined_again():
+    # the blade of the first test at under a quarter of its points: fewer links per voxel
+    # than normsplit's density gate (9), yet the surface runs on across the cut
+    rng = np.random.default_rng(0)
+    c = np.array([0.0, 0.12, 0.2])
+    pts = _thinned(rng, _blade(rng, c, Y, X, 0.05, 0.02), 0.23)
+    vc, reg, cut = _seed_split(pts, [c - 0.05 * Y, c + 0.002 * Y])
+    assert 2.0 * len(vc.pairs) / len(vc.centres) < 9.0  # sparser than the gate
+    assert len(np.unique(rejoin.join_cells(vc, reg, cut))) == 1
+
+
+def test_two_sparse_blades_touching_along_a_short_seam_stay_apart():
+    # the neck of the second test at the same sparse density: holes only narrow the cut
+    rng = np.random.default_rng(0)
+    a = _blade(rng, np.array([-0.0155, 0.12, 0.2]), Y, X, 0.04, 0.015)
+    b = _blade(rng, np.array([0.0155, 0.15, 0.2]), Y, X, 0.04, 0.015)
+    pts = _thinned(rng, np.concatenate([a, b]), 0.23)
+    vc, reg, cut = _seed_split(pts, [[-0.0155, 0.08, 0.2], [0.0155, 0.11, 0.2]])
+    np.testing.assert_array_equal(rejoin.join_cells(vc, reg, cut), cut)
