@@ -27,6 +27,7 @@ from plans.primitives import (
     LeafModel,
     Manipulation,
     PlanningContext,
+    RankedPlacement,
     ReachCache,
     ToolPlacement,
     alignment_angle,
@@ -85,6 +86,17 @@ class PolicySettings:
     # they are often the only poses the tool fits in, and a leaf skipped is surely not seen
     offsets: tuple[float, ...] = (0.0, -0.1, 0.1, -0.2, 0.2, -0.3, 0.3)
     tilts_deg: tuple[float, ...] = (0.0, 10.0, -10.0)
+    # the held tool in the inspection image: the ring and its handle lie between the camera
+    # and a revealed hidden side and hid 30–60 % of it at the ranking's first poses (bench,
+    # the tool drawn).  Each ring pose's predicted coverage with the tool at the press's end
+    # (:class:`ToolView`) joins its ranking score with this weight (score units per unit of
+    # coverage; rank_placements' tipward and tilt penalties are sized against it); 0: off
+    view_weight: float = 4.0
+    # candidates (θ, β, φ) priced with the tool before the best of them is planned: the tool
+    # only ever hides more, so a candidate whose prediction without it is below the best
+    # priced one is not priced
+    view_candidates: int = 4
+    view_samples: int = 1500  # hidden-side samples the tool's rays are tested against
 
 
 @dataclass
@@ -174,6 +186,83 @@ class Skip:
     details: dict = field(default_factory=dict)
 
 
+class ToolView:
+    """The hidden side of the moved leaf as the inspection camera would see it, for pricing
+    where the tool is held: the share of it whose line of sight to the camera passes through
+    the ring or its handle at a TCP pose.
+
+    Why not ``predict(tool_parts_W=…)`` per pose: every call builds the whole twin's ray
+    scene (0.12–0.19 s) while only the tool moves between the ring poses of one (θ, β); here
+    the leaf is sampled once and each pose costs a segment–capsule distance test (3–6 ms).
+    The tool's share is taken of the samples that face the camera, ignoring other occluders,
+    so coverage with the tool ≈ coverage without × (1 − share): on pp-philodendron (51 ring
+    poses of 2 leaves) within 0.019 on average (0.041 at most) of ``predict_coverage`` with
+    the tool at the press's end."""
+
+    def __init__(self, twin, leaf_id: int, motion, T_cam_plant, side: str,
+                 max_samples: int = 1500):
+        from drivers.ring_tool import load_ring_tool_config
+        from plans.coverage import leaf_mesh, sample_surface
+
+        comp = twin.component(int(leaf_id))
+        if comp.normal is None:
+            raise PlantModelError(f"twin leaf {leaf_id} has no normal: its hidden side is "
+                                  f"unknown")
+        V, F = leaf_mesh(comp)
+        T = np.eye(4) if motion is None else np.asarray(motion.transform(), float)
+        V = V @ T[:3, :3].T + T[:3, 3]
+        tri = V[F]
+        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        area = 0.5 * np.linalg.norm(n, axis=1)
+        n /= np.maximum(2.0 * area[:, None], 1e-18)
+        n = np.where((n @ (T[:3, :3] @ np.asarray(comp.normal, float)))[:, None] < 0, -n, n)
+        spacing = max(1.5e-3, float(np.sqrt(area.sum() / max_samples)))
+        P, fid, w = sample_surface(V, F, spacing)
+        self.camera = np.linalg.inv(np.asarray(T_cam_plant, float))[:3, 3]  # in W
+        d = np.einsum("ij,ij->i", n[fid], self.camera - P)
+        idx = np.nonzero(d < 0 if side == "underside" else d > 0)[0]
+        if len(idx) > max_samples:  # evenly thinned (the share is a ratio of their weights)
+            idx = idx[np.linspace(0, len(idx) - 1, max_samples).astype(int)]
+        self.points, self.weights = P[idx], w[idx]
+        self._ray = self.points - self.camera
+        self._ray_sq = np.einsum("ij,ij->i", self._ray, self._ray)
+        self._tool_cfg = load_ring_tool_config()
+
+    def hidden_share(self, T_plant_tcp: np.ndarray) -> float:
+        """Share (0–1) of the hidden side facing the camera that the tool at ``T_plant_tcp``
+        (TCP pose in W) hides."""
+        from plans.coverage import ring_tool_parts
+
+        if not len(self.points) or self.weights.sum() <= 0:
+            return 0.0
+        parts = ring_tool_parts(T_plant_tcp, self._tool_cfg)
+        A = np.array([p[1] for p in parts])
+        B = np.array([p[2] for p in parts])
+        r = np.array([p[3] for p in parts])
+        hid = (_ray_capsule_distance(self.camera, self._ray, self._ray_sq, A, B) < r).any(1)
+        return float(self.weights[hid].sum() / self.weights.sum())
+
+
+def _ray_capsule_distance(C, D, dd, A, B) -> np.ndarray:
+    """(n, k) distances between the segments C → C + D[i] and A[j] → B[j] (closest points of
+    two segments, clamped; Ericson, Real-Time Collision Detection 5.1.9)."""
+    E = B - A  # (k, 3)
+    R = C - A  # (k, 3)
+    ee = np.einsum("ij,ij->i", E, E)[None, :]
+    f = np.einsum("ij,ij->i", R, E)[None, :]
+    c = (D @ R.T)  # (n, k)
+    b = D @ E.T
+    a = dd[:, None]
+    den = a * ee - b * b
+    s = np.where(den > 1e-18, np.clip((b * f - c * ee) / np.maximum(den, 1e-18), 0, 1), 0.0)
+    t = (b * s + f) / np.maximum(ee, 1e-18)
+    s = np.where(t < 0, np.clip(-c / a, 0, 1), np.where(t > 1, np.clip((b - c) / a, 0, 1), s))
+    t = np.clip(t, 0, 1)
+    P = C + s[..., None] * D[:, None, :]
+    Q = A[None] + t[..., None] * E[None]
+    return np.linalg.norm(P - Q, axis=-1)
+
+
 @dataclass
 class InspectionContext:
     """Everything the inspection of any leaf needs, built once after registering.
@@ -218,7 +307,8 @@ class InspectionContext:
                                             self.site.T_world_base, near_scene=near)
         self._angle = None
         self.reach_caches: dict = {}  # (leaf id, θ) → plans.primitives.ReachCache
-        self.ranked: dict = {}  # (leaf id, θ, side) → ranked placements
+        self.ranked: dict = {}  # (leaf id, θ, side [, kind, hinge]) → ranked placements
+        self.views: dict = {}  # (leaf id, θ, β, hinge) → ToolView
         if self.predict is None or self.motion is None:
             try:
                 from plans import coverage
@@ -332,10 +422,21 @@ def placements_for(ctx: InspectionContext, leaf_world: LeafModel, mode: str, kin
     if mode == "paper":
         return placement_grid(leaf_world, SIDES[kind], offsets=(0.0,), tilts_deg=(0.0,),
                               standoffs=(0.05,))
+    return [r.placement for r in ranked_placements_for(ctx, leaf_world, kind, theta)]
+
+
+def ranked_placements_for(ctx: InspectionContext, leaf_world: LeafModel, kind: str,
+                          theta: float) -> list[RankedPlacement]:
+    """:func:`placements_for` (ours) with their ranking scores."""
     # the ring comes from the side its blade point moves away from under this hinge
     # hypothesis (plans.primitives.ring_side), and only where that motion is not mostly
     # along the blade (push_ratio): elsewhere the ring would slide, not turn the leaf
     st = ctx.settings
+    # per leaf, θ, primitive and hinge (the side rule depends on it): a choice asks again for
+    # every candidate at the same θ
+    key = (leaf_world.leaf_id, round(theta, 6), kind, tuple(np.round(leaf_world.hinge, 6)))
+    if key in ctx.ranked:
+        return ctx.ranked[key]
     min_ratio = st.min_push_ratio
     out = []
     for side in ("below", "above"):
@@ -345,14 +446,15 @@ def placements_for(ctx: InspectionContext, leaf_world: LeafModel, mode: str, kin
                 and push_ratio(leaf_world, p.offset, p.across) >= min_ratio]
         if not grid:
             continue
-        key = (leaf_world.leaf_id, round(theta, 6), side)
-        if key not in ctx.ranked:
+        rkey = (leaf_world.leaf_id, round(theta, 6), side)
+        if rkey not in ctx.ranked:
             touch = target_contacts(ctx.planning.scene, leaf_world)
-            ctx.ranked[key] = rank_placements(ctx.planning, leaf_world, pset, touch)
+            ctx.ranked[rkey] = rank_placements(ctx.planning, leaf_world, pset, touch)
         ok = set(grid)
-        out += [r for r in ctx.ranked[key] if r.placement in ok]
+        out += [r for r in ctx.ranked[rkey] if r.placement in ok]
     out.sort(key=lambda r: (r.support <= 0, -r.score))
-    return [r.placement for r in out]
+    ctx.ranked[key] = out
+    return out
 
 
 def manipulation_for(c: Candidate, leaf_world: LeafModel, placement: ToolPlacement):
@@ -362,6 +464,34 @@ def manipulation_for(c: Candidate, leaf_world: LeafModel, placement: ToolPlaceme
     r = max(leaf_world.lever(placement.offset), 1e-3)
     d = 2.0 * r * np.sin(abs(c.beta) / 2.0)
     return Manipulation(c.kind, d, abs(c.beta) * c.phi_factor, "arc")
+
+
+@dataclass
+class _Priced:
+    """One candidate's ring poses ready to plan: (placement, manipulation, predicted coverage
+    with the tool held there), best first."""
+
+    idx: int  # rank by the prediction without the tool (ties: the earlier)
+    c: Candidate
+    pred: object
+    lw: LeafModel
+    cache: ReachCache
+    free: list
+    places: list  # every placement at its θ (all failed: nothing reaches there)
+    objective: tuple = ()  # (held, score + view_weight × coverage) of its first pose
+
+    @property
+    def value(self) -> float:
+        return float(self.free[0][2])
+
+
+def _tool_view(ctx: InspectionContext, leaf: LeafModel, c: Candidate) -> ToolView:
+    key = (leaf.leaf_id, round(c.theta, 6), round(c.beta, 6), c.hinge)
+    if key not in ctx.views:
+        ctx.views[key] = ToolView(ctx.twin, leaf.leaf_id, motion_for(ctx, leaf, c.beta),
+                                  ctx.T_cam_plant(c.theta), c.side,
+                                  ctx.settings.view_samples)
+    return ctx.views[key]
 
 
 def st_min_predicted(ctx: InspectionContext) -> float:
@@ -400,55 +530,111 @@ def choose(ctx: InspectionContext, leaf_id: int, mode: str = "auto", *,
     good: dict = dict(prefer or {})  # θ → placement that planned before (tried first)
     errors: Counter = Counter()
     examples: dict = {}
-    planned = 0
-    for c, pred in ranked:
+    priced = mode != "paper" and st.view_weight > 0  # paper: blind to the tool too
+
+    def evaluate(idx: int, c: Candidate, pred) -> _Priced | None:
+        """The candidate's ring poses whose press the tool alone can make (no IK), best
+        first, priced with the tool in view; None when there is none."""
+        th = round(c.theta, 6)
+        if th in dead_angles:
+            return None
+        T = ctx.set_angle(c.theta)
+        lw = leaf.transformed(T)
+        if mode == "paper":
+            places = [RankedPlacement(p, 0.0, 1.0, 1.0)
+                      for p in placements_for(ctx, lw, mode, c.kind, c.theta)]
+        else:
+            places = ranked_placements_for(ctx, lw, c.kind, c.theta)
+        pl0 = good.get(th)  # planned before at this θ; first only where it suits this kind:
+        # a push's ring above the blade cannot lift it
+        places = [r for r in places if (th, r.placement) not in avoid]
+        if c.path == "arc":  # the ring this near the (estimated) hinge: it would barely turn
+            places = [r for r in places if lw.lever(r.placement.offset) >= MIN_LEVER * lw.length]
+        if not places:
+            errors["no free tool pose"] += 1
+            dead_angles.add(th)
+            return None
+        cache = ctx.reach_caches.setdefault((int(leaf_id), th), ReachCache())
+        view = _tool_view(ctx, leaf, c) if priced else None
+        T_plant_world = np.linalg.inv(T)
+        toward = lw.centre - pctx.shoulder()
+        toward[2] = 0.0
+        touch = target_contacts(pctx.scene, lw)
+        # the ring's sweep for this β: placements whose press the tool alone could not make
+        # cost nothing more, and do not count against the budget; the stand-off changes
+        # neither the press nor where the tool is held, so each contact is checked once
+        swept: dict = {}
+        free = []
+        for r in places[:st.sweep_checks]:
+            if view is None and len(free) >= st.max_placements and r.placement != pl0:
+                continue
+            pl = r.placement
+            if pl in cache.failed:
+                continue
+            k = (pl.side, pl.offset, pl.across, pl.tilt, pl.heading, pl.yaw)
+            m = manipulation_for(c, lw, pl)
+            if k not in swept:
+                try:
+                    poses = press_tool_check(pctx, contact_pose(lw, pl, toward), m, lw,
+                                             pl.offset, touch)
+                    swept[k] = c.predicted if view is None else c.predicted * (
+                        1.0 - view.hidden_share(T_plant_world @ poses[-1]))
+                except PlanningError as e:
+                    errors["ring sweep blocked"] += 1
+                    examples.setdefault("ring sweep blocked", str(e)[:200])
+                    swept[k] = None
+            if swept[k] is not None:
+                free.append((r, m, swept[k]))
+        # one objective for the poses of every candidate: the ranking's score (support,
+        # clearance, tilt, tipward…) plus the coverage the held tool leaves
+        if not free:
+            return None
+        if view is not None:
+            free.sort(key=lambda f: (f[0].support <= 0,
+                                     -(f[0].score + st.view_weight * f[2])))
+        first = next((f for f in free if f[0].placement == pl0), None)
+        if first is not None and first[2] >= free[0][2] - 0.05:  # it planned: try it first
+            free = [first] + [f for f in free if f is not first]
+        free = free[:st.max_placements]
+        r0 = free[0][0]
+        return _Priced(idx, c, pred, lw, cache, [(f[0].placement, f[1], f[2]) for f in free],
+                       [r.placement for r in places],
+                       (r0.support > 0, r0.score + st.view_weight * free[0][2]))
+
+    pending = list(enumerate(ranked))
+    pool: list[_Priced] = []
+    planned, n_priced, pricing_s = 0, 0, 0.0
+    while True:
         # CPU seconds: on a shared machine a wall-clock budget makes the choice load-dependent
         if time.process_time() - c0 > st.time_budget_s or planned >= st.candidates_planned:
             errors["planning budget spent"] += 1
             break
+        pool = [e for e in pool if round(e.c.theta, 6) not in dead_angles]
+        # price more candidates while one not priced could still beat the best priced one
+        # (the tool only hides: its prediction without the tool bounds its value)
+        while pending and (not pool or (priced and len(pool) < st.view_candidates
+                                        and pending[0][1][0].predicted
+                                        > max(e.value for e in pool) + 0.005)):
+            i, (c, pred) = pending.pop(0)
+            p0 = time.process_time()
+            e = evaluate(i, c, pred)
+            pricing_s += time.process_time() - p0
+            n_priced += 1
+            if e is not None:
+                pool.append(e)
+        if not pool:
+            break
+        # the candidate whose first pose is best by the same objective (a tilted-only or
+        # tipward-only candidate does not win on coverage alone: those poses slip more)
+        best = max(pool, key=lambda e: (e.objective[0], round(e.objective[1], 2), -e.idx))
+        pool.remove(best)
+        c, pred, lw, cache = best.c, best.pred, best.lw, best.cache
         th = round(c.theta, 6)
-        if th in dead_angles:
-            continue
-        T = ctx.set_angle(c.theta)
-        lw = leaf.transformed(T)
-        places = placements_for(ctx, lw, mode, c.kind, c.theta)
-        cache = ctx.reach_caches.setdefault((int(leaf_id), th), ReachCache())
-        pl0 = good.get(th)  # planned before at this θ; first only where it suits this kind:
-        if pl0 is not None and pl0 in places:  # a push's ring above the blade cannot lift it
-            places = [pl0] + [p for p in places if p != pl0]
-        if avoid:
-            places = [p for p in places if (th, p) not in avoid]
-        if c.path == "arc":  # the ring this near the (estimated) hinge: it would barely turn
-            places = [p for p in places if lw.lever(p.offset) >= MIN_LEVER * lw.length]
-        if not places:
-            errors["no free tool pose"] += 1
-            dead_angles.add(th)
-            continue
-        # the ring's sweep for this β (no IK): placements whose press the tool alone could
-        # not make cost nothing more, and do not count against the budget
-        free = []
-        toward = lw.centre - pctx.shoulder()
-        toward[2] = 0.0
-        touch = target_contacts(pctx.scene, lw)
-        for pl in places[:st.sweep_checks]:
-            if len(free) >= st.max_placements:
-                break
-            if pl in cache.failed:
-                continue
-            m = manipulation_for(c, lw, pl)
-            try:
-                press_tool_check(pctx, contact_pose(lw, pl, toward), m, lw, pl.offset, touch)
-            except PlanningError as e:
-                errors["ring sweep blocked"] += 1
-                examples.setdefault("ring sweep blocked", str(e)[:200])
-                continue
-            free.append((pl, m))
-        if not free:
-            continue
+        ctx.set_angle(c.theta)  # pricing others moved the plant in the planner's worlds
         planned += 1
         plan = None
         no_path_before = errors["NoPathError"]
-        for pl, m in free:
+        for pl, m, _ in best.free:
             try:
                 plan, pl_used = plan_primitives(pctx, lw, [pl], m, ctx.q_park, ctx.q_park,
                                                 meta={"mode": mode, "theta_rad": c.theta},
@@ -460,12 +646,17 @@ def choose(ctx: InspectionContext, leaf_id: int, mode: str = "auto", *,
                 examples.setdefault(name, str(e)[:200])
         if plan is None:
             no_path[th] = no_path.get(th, 0) + errors["NoPathError"] - no_path_before
-            if all(p in cache.failed for p in places) or no_path[th] >= 3:
+            if all(p in cache.failed for p in best.places) or no_path[th] >= 3:
                 dead_angles.add(th)  # nothing left that reaches at this θ (or no transit)
             continue
-        good[round(c.theta, 6)] = pl_used
+        good[th] = pl_used
         params = InspectionParams(c.theta, pl_used, m, c.beta)
         notes = [f"planned {planned} candidate(s) in {time.perf_counter() - t0:.1f} s"]
+        if priced:
+            seen = next(v for p, _, v in best.free if p == pl_used)
+            notes.append(f"predicted {c.predicted:.2f} without the tool, ~{seen:.2f} with it "
+                         f"held there; {n_priced} candidate(s) swept and priced in "
+                         f"{pricing_s:.1f} CPU s")
         return InspectionChoice(int(leaf_id), mode, params, plan, c.side, c.predicted, pred,
                                 notes, c, good)
     reason = ("no collision-free plan: " + ", ".join(f"{k} ×{v}" for k, v in errors.items())

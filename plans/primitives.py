@@ -379,6 +379,10 @@ def ring_support(leaf: LeafModel, offset: float, across: float = 0.0, *, side: s
     return float(max(score, 0.05))
 
 
+TIPWARD_PENALTY = 5.0  # rank_placements' score per unit of offset (× length) beyond +0.1 L
+TILT_PENALTY = 2.5  # … per 10° of ring tilt about q_i
+
+
 @dataclass
 class RankedPlacement:
     placement: ToolPlacement
@@ -439,7 +443,14 @@ def rank_placements(ctx: PlanningContext, leaf_world: LeafModel, placements,
     ring as it turns: in offline strokes of these poses through the simulator's leaf
     mechanics, rings at +0.2/+0.3 L slipped off the tip about twice as often as at
     0/+0.1 L) and strong ones for no tilt and no sideways offset (a ring tilted about q_i, or
-    off the midline, touches one side edge first and the blade slides off it)."""
+    off the midline, touches one side edge first and the blade slides off it).
+
+    The tipward and tilt penalties are sized against the coverage the policy adds to this
+    score (plans.inspection_policy: PolicySettings.view_weight = 4 per unit of coverage with
+    the tool in view): a ring at +0.3 L costs what 0.27 coverage is worth, a 10° tilt what
+    0.6 is.  With the old 2.0 and 1.0 the view term bought them — the held tool hides less
+    of the blade there — and in the bench (pp-philodendron + anthurium × 6) all 4 tilted
+    attempts slipped (true coverage 0), as did anthurium leaf 20's three at +0.3 L."""
     from scipy.spatial import cKDTree
 
     pts = _plant_points_but(ctx.local, touch)
@@ -489,8 +500,9 @@ def rank_placements(ctx: PlanningContext, leaf_world: LeafModel, placements,
         reach = float(d @ tw / max(np.linalg.norm(d), 1e-9))
         f = pl.offset / max(leaf_world.length, 1e-3)
         score = (min(free, 0.08) / 0.08 + 1.0 * sup + 0.4 * reach
-                 - 0.3 * abs(f) - 2.0 * max(0.0, f - 0.1)
-                 - 1.0 * abs(pl.tilt) / np.radians(10.0) - 3.0 * abs(pl.across) / width)
+                 - 0.3 * abs(f) - TIPWARD_PENALTY * max(0.0, f - 0.1)
+                 - TILT_PENALTY * abs(pl.tilt) / np.radians(10.0)
+                 - 3.0 * abs(pl.across) / width)
         out.append(RankedPlacement(pl, float(score), sup, free))
     out.sort(key=lambda r: (r.support <= 0, -r.score))  # held ones first, then by score
     return out

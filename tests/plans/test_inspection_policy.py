@@ -152,3 +152,96 @@ def test_a_placement_preferred_from_another_primitive_is_not_reused(station_cfg,
     assert not isinstance(ch, Skip), ch
     assert tried and pushed not in tried
     assert {p.side for p in tried} == {"below"}  # the tiny twin's lifts all come from below
+
+
+def _tool_at_press_end(ctx, ch):
+    """The TCP at the end of the chosen plan's press, in the plant frame (what the camera
+    sees the tool at)."""
+    import numpy as np
+
+    press = next(s for s in ch.plan.segments if s.name in ("lift", "push"))
+    T_world_tcp = ctx.robot.fk(press.trajectory.positions[-1])
+    return np.linalg.inv(ctx.T_world_plant(ch.params.theta)) @ T_world_tcp
+
+
+def test_the_tool_view_share_agrees_with_the_predictor_casting_the_tool(station_cfg, site):
+    """ToolView's cheap share (rays to the camera against the tool's capsules) against the
+    coverage predictor's own ray cast with the tool in the scene, at tool poses from under the
+    blade's centre with the handle across it to one whose handle leaves the blade at once."""
+    import numpy as np
+
+    from plans.coverage import LeafMotion, predict_coverage, ring_tool_parts
+    from plans.inspection_policy import ToolView
+    from plans.primitives import ToolPlacement, contact_pose
+
+    reg, _ = registration_at_site(station_cfg, site)
+    twin = tiny_twin()
+    lf = leaf_model(twin, 4)
+    th = alignment_angle(reg, lf, toward=True)  # the tip toward the lens: a lift shows it all
+    T_cam = reg.T_cam_plant(th)
+    beta = np.radians(40.0)
+    motion = LeafMotion(lf.hinge, lf.hinge_axis, beta)
+    moved = lf.transformed(motion.transform())
+    side = hidden_side(lf, T_cam)
+    bare = predict_coverage(twin, 4, motion, T_cam, INTR, side, masks=False).coverage
+    assert bare > 0.5
+    view = ToolView(twin, 4, motion, T_cam, side)
+    shares = []
+    for across, heading in ((0.0, 0.0), (0.0, np.pi / 2), (0.02, -np.pi / 2), (-0.02, np.pi),
+                            (0.01, 3 * np.pi / 4)):
+        T_tcp = contact_pose(moved, ToolPlacement("below", 0.0, across=across,
+                                                  heading=heading), moved.axis)
+        T_tcp[:3, 3] -= 0.002 * moved.normal  # the ring just under the blade
+        share = view.hidden_share(T_tcp)
+        exact = predict_coverage(twin, 4, motion, T_cam, INTR, side, masks=False,
+                                 tool_parts_W=ring_tool_parts(T_tcp)).coverage
+        assert bare * (1 - share) == pytest.approx(exact, abs=0.03), (across, heading)
+        shares.append(share)
+    assert max(shares) - min(shares) > 0.1  # where the tool is held matters
+
+
+def test_the_ring_pose_is_chosen_with_the_tool_in_the_cameras_view(station_cfg, site, robot,
+                                                                   limits, home, monkeypatch):
+    """The pose planned first, blind to the tool (view_weight 0: the ranking's first) and with
+    the tool priced: held where the priced choice puts it, the tool hides less of the revealed
+    side — by the coverage predictor's own cast with the tool at the press's end.  (Planning is
+    recorded and refused, so only the choice of pose is timed.)"""
+    import numpy as np
+
+    import plans.inspection_policy as policy
+    from plans.coverage import LeafMotion, predict_coverage, ring_tool_parts
+    from plans.errors import NoPathError
+    from plans.primitives import contact_pose
+
+    def first_tried(**kw):
+        ctx = make_ctx(station_cfg, site, robot, limits, home, candidates_planned=1, **kw)
+        ctx.settings.n_angles = 1  # θ* and the tip-toward-the-lens one: fewer poses to rank
+        ctx.settings.tilts_deg = (0.0,)
+        tried = []
+
+        def refuse(pctx, leaf, places, manip, *a, meta=None, **k):
+            tried.append((leaf, places[0], manip, meta["theta_rad"]))
+            raise NoPathError("recorded, not planned")
+
+        monkeypatch.setattr(policy, "plan_primitives", refuse)
+        r = choose(ctx, 4, "auto")
+        assert isinstance(r, Skip) and tried, r
+        lw, pl, manip, th = tried[0]
+        toward = lw.centre - ctx.planning.shoulder()
+        toward[2] = 0.0
+        T_end = manip.poses(lw, contact_pose(lw, pl, toward), pl.offset)[-1]
+        T_plant_tcp = np.linalg.inv(ctx.T_world_plant(th)) @ T_end
+        lf = leaf_model(ctx.twin, 4)
+        beta = manip.leaf_angle(lw, pl.offset)
+        m = LeafMotion(lf.hinge, lf.hinge_axis, beta)
+        side = hidden_side(lf, ctx.T_cam_plant(th))
+        kw = dict(masks=False)
+        bare = predict_coverage(ctx.twin, 4, m, ctx.T_cam_plant(th), INTR, side, **kw).coverage
+        held = predict_coverage(ctx.twin, 4, m, ctx.T_cam_plant(th), INTR, side,
+                                tool_parts_W=ring_tool_parts(T_plant_tcp), **kw).coverage
+        return bare, held, pl
+
+    bare_b, blind, pl_b = first_tried(view_weight=0.0)
+    bare_s, seen, pl_s = first_tried()
+    assert bare_b > 0.5 and bare_s > 0.5
+    assert seen > blind + 0.05, (blind, seen, pl_b, pl_s)
