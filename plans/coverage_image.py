@@ -105,18 +105,20 @@ def _check_image(img, shape, what: str) -> np.ndarray:
 
 
 def _area_per_pixel(pred: CoveragePrediction) -> np.ndarray:
-    """m² per pixel everywhere: the prediction's own where it has one, else the nearest
-    predicted leaf pixel's (the leaf sits a little off its prediction, at about that depth)."""
+    """m² per pixel everywhere: the prediction's own where its leaf is, elsewhere the median
+    of its hidden-side pixels (of all its leaf pixels if it shows too few).  A pixel's area is
+    depth² × solid angle / cos(view, normal); off the twin's leaf there is no twin surface to
+    take the cos from, and the nearest twin pixel is an outline pixel, at a grazing angle (up
+    to 1/MIN_COS times the area): the leaf's typical slant is the better guess there (saved
+    bench attempts, true hidden-side masks: nearest-pixel areas summed to 1.06–1.6× the true
+    area, this to 1.07–1.28×)."""
     src = pred.leaf_pixel_area if pred.leaf_pixel_area is not None else pred.pixel_area
     have = src > 0
-    if not have.any():
+    vis = pred.visible_mask & have
+    base = src[vis] if vis.sum() >= MIN_SAMPLES else src[have]
+    if not len(base):
         return np.zeros_like(src)
-    _, lab = cv2.distanceTransformWithLabels((~have).astype(np.uint8), cv2.DIST_L2, 5,
-                                             labelType=cv2.DIST_LABEL_PIXEL)
-    idx = np.zeros(int(lab.max()) + 1, np.int64)
-    ys, xs = np.nonzero(have)
-    idx[lab[ys, xs]] = ys * src.shape[1] + xs
-    return src.ravel()[idx[lab]].reshape(src.shape)
+    return np.where(have, src, float(np.median(base)))
 
 
 def measure_coverage(image_rgb: np.ndarray, prediction: CoveragePrediction, *,

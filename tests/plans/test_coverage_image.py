@@ -1,5 +1,7 @@
 """Measured coverage on painted images of a synthetic twin: the prior, the fit, the fallbacks."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from test_coverage import INTR, cam_pose, facing_leaf, pot, stem, twin_of
@@ -161,3 +163,24 @@ def test_the_moved_leaf_is_found_when_it_turned_about_another_hinge(scene):
     assert got.coverage == pytest.approx(real.coverage, abs=0.05)
     iou = (got.mask & real.visible_mask).sum() / (got.mask | real.visible_mask).sum()
     assert iou > 0.8
+
+
+def test_pixels_off_the_twins_leaf_take_its_typical_area_not_its_outlines(scene):
+    # the twin's outline is seen at a grazing angle (20× the area per pixel); the real leaf
+    # lies 10 px off it: its pixels beyond the twin's leaf are not the twin's outline
+    from plans.coverage_image import _area_per_pixel, _erode, _shift
+
+    tw, lf = scene
+    pred = predict_coverage(tw, 10, LeafMotion(lf.base, np.array([1.0, 0, 0]), np.radians(140)),
+                            cam_pose(), INTR, "underside")
+    L = pred.leaf_mask
+    a = np.where(L, 1.0e-6, 0.0)
+    outline = L & ~_erode(L, 1)
+    a[outline] = 20e-6
+    p = dataclasses.replace(pred, leaf_pixel_area=a, pixel_area=np.where(pred.visible_mask, a, 0))
+    real = _shift(L, 10, 0)
+    got = _area_per_pixel(p)[real]
+    off = real & ~L
+    assert off.sum() > 100
+    assert np.all(got[off[real]] == pytest.approx(1.0e-6))
+    assert got[(real & L & ~outline)[real]] == pytest.approx(1.0e-6)  # the twin's own there
