@@ -4,17 +4,9 @@ cells of two blades (a neck or a crease between them); the petiole end nearest t
 from types import SimpleNamespace
 
 import numpy as np
+from test_normsplit import _blade  # the same synthetic blades as the split tests
 
 from reconstruction.twin import attach, rejoin, segment
-
-
-def _blade(rng, centre, axis, side, half_len, half_wid, step=0.001):
-    """Points of an elliptic flat blade (1 point per step²)."""
-    u, v = np.meshgrid(np.arange(-half_len, half_len, step), np.arange(-half_wid, half_wid, step))
-    u, v = u.ravel(), v.ravel()
-    keep = (u / half_len) ** 2 + (v / half_wid) ** 2 <= 1
-    p = centre + u[keep, None] * axis + v[keep, None] * side
-    return p + rng.normal(0, 3e-4, p.shape)
 
 
 def _seed_split(points, seeds):
