@@ -125,6 +125,7 @@ def surface_radii(sk: Skeleton, points: np.ndarray, point_voxel: np.ndarray) -> 
     out = np.array(sk.node_radius, float, copy=True)
     if k == 0:
         return out
+    pts = np.asarray(points, float)
     pv = np.asarray(point_voxel)
     pt_node = np.where(pv >= 0, sk.voxel_node[np.clip(pv, 0, None)], -1)
     order = np.argsort(pt_node, kind="stable")
@@ -135,7 +136,7 @@ def surface_radii(sk: Skeleton, points: np.ndarray, point_voxel: np.ndarray) -> 
             kids[p].append(i)
     raw = np.full(k, np.nan)
     for i in range(k):
-        P = np.asarray(points, float)[order[bounds[i]:bounds[i + 1]]]
+        P = pts[order[bounds[i]:bounds[i + 1]]]
         if len(P) < 3:
             continue
         prev = sk.node_xyz[sk.node_parent[i]] if sk.node_parent[i] >= 0 else sk.node_xyz[i]
