@@ -100,13 +100,18 @@ def test_a_leaf_that_did_not_move_keeps_its_rest_coverage(scene):
 DARK = (45, 45, 50)  # the ring tool
 
 
-def test_the_tool_arriving_is_no_change_of_the_leaf(scene):
-    # the ring came in front of the leaf, which slipped and stayed at rest: nothing revealed
+def _rod_in_front(scene):
+    """The prediction of the leaf turned 140° with a 6 mm rod 0.2 m out in front of it."""
     tw, lf = scene
-    rng = np.random.default_rng(4)
     m = LeafMotion(lf.base, np.array([1.0, 0, 0]), np.radians(140))
     rod = [(np.array([-0.1, -0.05, 0.2]), np.array([0.1, -0.05, 0.2]), 0.006)]
-    pred = predict_coverage(tw, 10, m, cam_pose(), INTR, "underside", tool_parts_W=rod)
+    return predict_coverage(tw, 10, m, cam_pose(), INTR, "underside", tool_parts_W=rod)
+
+
+def test_the_tool_arriving_is_no_change_of_the_leaf(scene):
+    # the ring came in front of the leaf, which slipped and stayed at rest: nothing revealed
+    rng = np.random.default_rng(4)
+    pred = _rod_in_front(scene)
     assert (pred.tool_mask & pred.rest_leaf_mask).sum() > 500
     before = paint(pred, rng, at_rest=True)
     after = paint(pred, rng, at_rest=True, extra=(pred.tool_mask, DARK))
@@ -136,11 +141,8 @@ def test_what_the_tool_hides_is_not_counted_and_its_pixels_are_not_the_leaf(scen
 
 def test_the_tool_is_found_where_the_image_shows_it(scene):
     # the twin's tool lands a few pixels off the real one (arm and calibration): no change
-    tw, lf = scene
     rng = np.random.default_rng(6)
-    m = LeafMotion(lf.base, np.array([1.0, 0, 0]), np.radians(140))
-    rod = [(np.array([-0.1, -0.05, 0.2]), np.array([0.1, -0.05, 0.2]), 0.006)]
-    pred = predict_coverage(tw, 10, m, cam_pose(), INTR, "underside", tool_parts_W=rod)
+    pred = _rod_in_front(scene)
     real_tool = np.roll(pred.tool_mask, (-1, 4), axis=(0, 1))
     before = paint(pred, rng, at_rest=True)
     after = paint(pred, rng, at_rest=True, extra=(real_tool, DARK))
