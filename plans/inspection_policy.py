@@ -60,8 +60,10 @@ class PolicySettings:
     n_angles: int = 3
     betas_deg: tuple[float, ...] = (10.0, 20.0, 30.0, 45.0)  # leaf turn about its hinge
     phi_factors: tuple[float, ...] = (1.0, 0.7)  # tool turn φ = factor · β (1: stays parallel)
-    max_beta_deg: float = 55.0  # below the sim's 60–80° break angles with margin; a real leaf
-    #                            breaks somewhere there too
+    max_beta_deg: float = 55.0  # below most of the sim's break angles (presets 60–80° ± 5°)
+    #   but NOT croton's (40° ± 5°: 35.5–44.1° on its preset seed) nor the lowest chroma-belize
+    #   leaves (55.5°): a 45° press breaks a croton leaf (bench: croton leaf 8, three pushes to
+    #   −56°).  The twin cannot tell a brittle leaf; a per-species limit is not built yet
     max_placements: int = 8  # placements planned (past the cheap tool check) per candidate
     sweep_checks: int = 300  # best-ranked placements whose ring sweep is checked per candidate
     # Clearance of the arm at the target (slide in, press, release, retreat) vs the site's 10 mm
