@@ -27,16 +27,17 @@ def frame_z_along(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def segment_distances(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
-    """Distances between segments ``p0–p1`` and ``q0–q1`` (arrays (N, 3) each) → (N,).
+    """Distances between segments ``p0–p1`` and ``q0–q1``: arrays (..., 3) that broadcast
+    together (N × 3 each → (N,); rays (n, 1, 3) against capsules (1, k, 3) → (n, k)).
 
     Closest points by the clamped parametric method (Ericson, Real-Time Collision Detection 5.1.9).
     """
     d1, d2, r = p1 - p0, q1 - q0, p0 - q0
-    a = (d1 * d1).sum(1)
-    e = (d2 * d2).sum(1)
-    f = (d2 * r).sum(1)
-    c = (d1 * r).sum(1)
-    b = (d1 * d2).sum(1)
+    a = (d1 * d1).sum(-1)
+    e = (d2 * d2).sum(-1)
+    f = (d2 * r).sum(-1)
+    c = (d1 * r).sum(-1)
+    b = (d1 * d2).sum(-1)
     eps = 1e-15
     denom = a * e - b * b
     s = np.where(denom > eps, np.clip((b * f - c * e) / np.maximum(denom, eps), 0, 1), 0.0)
@@ -47,9 +48,9 @@ def segment_distances(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.nda
     s = np.where((t < 0) | (t > 1),
                  np.where(a > eps, np.clip((t_c * b - c) / np.maximum(a, eps), 0, 1), 0.0), s)
     t = t_c
-    cp = p0 + d1 * s[:, None]
-    cq = q0 + d2 * t[:, None]
-    return np.linalg.norm(cp - cq, axis=1)
+    cp = p0 + d1 * s[..., None]
+    cq = q0 + d2 * t[..., None]
+    return np.linalg.norm(cp - cq, axis=-1)
 
 
 def point_segment_distances(x: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:

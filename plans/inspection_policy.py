@@ -19,6 +19,7 @@ import numpy as np
 from drivers.interfaces import CameraIntrinsics, JointLimits
 from plans.collision_world import CollisionWorld
 from plans.errors import PlanningError, PlantModelError
+from plans.geometry import segment_distances
 from plans.kinematics import IKSolver
 from plans.plan_file import Plan
 from plans.planner import JointPlanner, PlannerSettings
@@ -226,8 +227,6 @@ class ToolView:
         if len(idx) > max_samples:  # evenly thinned (the share is a ratio of their weights)
             idx = idx[np.linspace(0, len(idx) - 1, max_samples).astype(int)]
         self.points, self.weights = P[idx], w[idx]
-        self._ray = self.points - self.camera
-        self._ray_sq = np.einsum("ij,ij->i", self._ray, self._ray)
         self._tool_cfg = load_ring_tool_config()
 
     def hidden_share(self, T_plant_tcp: np.ndarray) -> float:
@@ -241,28 +240,9 @@ class ToolView:
         A = np.array([p[1] for p in parts])
         B = np.array([p[2] for p in parts])
         r = np.array([p[3] for p in parts])
-        hid = (_ray_capsule_distance(self.camera, self._ray, self._ray_sq, A, B) < r).any(1)
+        hid = (segment_distances(self.camera, self.points[:, None], A[None], B[None])
+               < r).any(1)
         return float(self.weights[hid].sum() / self.weights.sum())
-
-
-def _ray_capsule_distance(C, D, dd, A, B) -> np.ndarray:
-    """(n, k) distances between the segments C → C + D[i] and A[j] → B[j] (closest points of
-    two segments, clamped; Ericson, Real-Time Collision Detection 5.1.9)."""
-    E = B - A  # (k, 3)
-    R = C - A  # (k, 3)
-    ee = np.einsum("ij,ij->i", E, E)[None, :]
-    f = np.einsum("ij,ij->i", R, E)[None, :]
-    c = (D @ R.T)  # (n, k)
-    b = D @ E.T
-    a = dd[:, None]
-    den = a * ee - b * b
-    s = np.where(den > 1e-18, np.clip((b * f - c * ee) / np.maximum(den, 1e-18), 0, 1), 0.0)
-    t = (b * s + f) / np.maximum(ee, 1e-18)
-    s = np.where(t < 0, np.clip(-c / a, 0, 1), np.where(t > 1, np.clip((b - c) / a, 0, 1), s))
-    t = np.clip(t, 0, 1)
-    P = C + s[..., None] * D[:, None, :]
-    Q = A[None] + t[..., None] * E[None]
-    return np.linalg.norm(P - Q, axis=-1)
 
 
 @dataclass
