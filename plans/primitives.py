@@ -287,10 +287,41 @@ SUPPORT_MARGIN = 0.007  # m: ring contact this far inside the blade's outline co
 #                         ~4 mm model error)
 
 
+SUPPORT_TOL = 0.0015  # m: the least height difference the first-touching tube points may have
+
+
+def twin_height_tol(cells: np.ndarray, heights: np.ndarray) -> float:
+    """How far apart (m) two tube points' first touches may be and still share the load: twice
+    the twin's height noise (the median spread of its points within one grid cell), at least
+    SUPPORT_TOL.
+
+    Why measured, not fixed: on twins from clouds sampled on the true surface the blade's
+    heights are good to ~0.5 mm (drooping tips within 0.5 mm of the true ones), and the old
+    fixed 3 mm called a ring held that the simulator's blade met only at its tip: in the
+    inspection bench's attempts on pp-philodendron + anthurium (6 leaves each, at 8b325d5),
+    7 of 17 slipped ones had support 0 at 1.5 mm and 0.5 at 3 mm, and none of 19 held ones
+    fell to 0 at 1.5 mm (one did at 1 mm).  A noisier twin widens the tolerance with its noise
+    (the CPU reconstruction's pepper-1 twin: 1.5 mm on 22 of 23 leaves, 3.3 mm on one)."""
+    cells = np.asarray(cells)
+    if len(cells) < 3:
+        return SUPPORT_TOL
+    order = np.argsort(cells, kind="stable")
+    c, h = cells[order], np.asarray(heights, float)[order]
+    starts = np.r_[0, np.nonzero(np.diff(c))[0] + 1]
+    counts = np.diff(np.r_[starts, len(c)])
+    many = counts >= 3
+    if not many.any():
+        return SUPPORT_TOL
+    mean = np.add.reduceat(h, starts) / counts
+    var = np.add.reduceat(h * h, starts) / counts - mean ** 2
+    noise = float(np.median(np.sqrt(np.maximum(var[many], 0.0))))
+    return max(SUPPORT_TOL, 2.0 * noise)
+
+
 def ring_support(leaf: LeafModel, offset: float, across: float = 0.0, *, side: str = "below",
                  tilt: float = 0.0, heading: float | None = None,
                  radius: float = RING_CENTRE_RADIUS,
-                 margin: float = SUPPORT_MARGIN, tol: float = 0.003,
+                 margin: float = SUPPORT_MARGIN, tol: float | None = None,
                  cell: float = 0.004) -> float:
     """How well a ring centred ``offset`` along q_i and ``across`` sideways from the blade
     centre holds the blade, in [0, 1] (0: it would hold it only by its tip or by one side edge,
@@ -300,7 +331,8 @@ def ring_support(leaf: LeafModel, offset: float, across: float = 0.0, *, side: s
     crosses the blade near its tip and base, and a blade drooping toward its tip is lifted by
     the tip.  The blade's outline and heights come from the twin's points (a grid in the blade
     plane); the tube points over the blade that meet it first (within ``tol``, the twin's
-    height error, of the first; the ring plane through the placement point, tilted by
+    height error (:func:`twin_height_tol` unless given), of the first; the ring plane
+    through the placement point, tilted by
     ``tilt`` about q_i) must include one well inside the outline (``margin``), or rest on both
     side edges away from the tip — the rule a ring holds a blade by.  With ``heading`` (the
     handle's direction, as in :class:`ToolPlacement`) the handle counts too: it is 2 mm
@@ -316,6 +348,8 @@ def ring_support(leaf: LeafModel, offset: float, across: float = 0.0, *, side: s
     nu = int(np.ceil((U.max() - u0) / cell)) + 3
     nv = int(np.ceil((V.max() - v0) / cell)) + 3
     iu, jv = ((U - u0) / cell).astype(int), ((V - v0) / cell).astype(int)
+    if tol is None:
+        tol = twin_height_tol(iu * nv + jv, W)
     occ = np.zeros((nu, nv), bool)
     occ[iu, jv] = True
     low = np.full((nu, nv), np.inf)

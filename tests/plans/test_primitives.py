@@ -187,6 +187,21 @@ def test_ring_support_refuses_a_ring_crossing_the_tip_and_holds_one_toward_the_b
     assert P.ring_support(_flat_leaf(0.14, 0.09), 0.0) > 0.9  # the ring inside a large blade
 
 
+def test_ring_support_tolerance_follows_the_twins_height_noise():
+    from dataclasses import replace
+
+    lf = _flat_leaf(0.10, 0.07, n=80)
+    droop = lf.points.copy()  # the tip 2.5 mm down: a ring at +2 cm meets the tip zone first
+    droop[:, 2] -= 0.0025 * np.clip(droop[:, 0] / 0.05, 0, 1) ** 2
+    sharp = replace(lf, points=droop)
+    assert P.ring_support(sharp, 0.02) == 0.0  # a clean twin tells the tip touches first
+    assert P.ring_support(sharp, 0.02, tol=0.003) > 0.0  # what the old fixed 3 mm said
+    assert P.ring_support(sharp, -0.01) > 0.5
+    noisy = droop.copy()  # a twin 1.5 mm noisy cannot tell: the tolerance widens with it
+    noisy[:, 2] += np.random.default_rng(0).normal(0, 0.0015, len(noisy))
+    assert P.ring_support(replace(lf, points=noisy), 0.02) > 0.0
+
+
 def test_placement_set_comes_in_from_every_side_and_heading_sets_the_handle():
     lf = _flat_leaf()
     pls = P.placement_set(lf, "below")
