@@ -49,6 +49,9 @@ HINGE_ERROR = 0.05  # m: the twin's hinge (its petiole's start) may be this far 
 # one (measured 10–60 mm above the true attachment); the moved leaf is searched that far
 TOOL_SHIFT_PX = 6  # the twin's tool lands 2–6 px (1–3 mm) from where the image shows it:
 # searched this far; it does not move with the leaf's registration (the arm placed it)
+STILL_SHARE = 0.5  # below this share of its place at rest changed, and this fit overlap, the
+# leaf did not move (see _left_rest)
+STILL_ERODE_PX = 4  # the inside of its place: the outline's pixels change with any shift
 TOOL_PX = 2  # and then widened by this much: its outline's anti-aliasing and the change blur
 
 
@@ -168,8 +171,15 @@ def measure_coverage(image_rgb: np.ndarray, prediction: CoveragePrediction, *,
                                              "(slipped or was never touched); the twin's "
                                              "coverage at rest"])
         if pred.repredict is not None and pred.motion is not None:
-            pred, fit_note = _fit_turn(pred, changed, rest, margin_px, near_tool)
+            pred, fit_note, overlap = _fit_turn(pred, changed, rest, margin_px, near_tool)
             notes.append(fit_note)
+            left = _left_rest(changed, rest, near_tool)
+            if left < STILL_SHARE and overlap < STILL_SHARE:
+                rc = pred.rest_coverage if np.isfinite(pred.rest_coverage) else 0.0
+                return MeasuredCoverage(float(rc), rest_vis.copy(), notes + [
+                    f"the leaf is still where it was: {100 * left:.0f}% of its place at rest "
+                    f"changed and no turn of it fits the change (overlap {overlap:.2f}); it "
+                    f"slipped off the ring: the twin's coverage at rest"])
             rest = pred.rest_leaf_mask if pred.rest_leaf_mask is not None else pred.leaf_mask
             if pred.rest_visible_mask is not None:
                 rest_vis = pred.rest_visible_mask
@@ -350,7 +360,20 @@ def _fit_turn(pred: CoveragePrediction, changed: np.ndarray, rest: np.ndarray,
     note = (f"leaf turn fitted to the image: {np.degrees(best):.1f}° (planned "
             f"{np.degrees(a0):.1f}°), shift ({dx}, {dy}) px, the moved leaf ({hx}, {hy}) px "
             f"more, overlap {sc:.2f}")
-    return _shifted_leaf(_shifted(at(best), dx, dy), hx, hy), note
+    return _shifted_leaf(_shifted(at(best), dx, dy), hx, hy), note, sc
+
+
+def _left_rest(changed: np.ndarray, rest: np.ndarray, near_tool: np.ndarray) -> float:
+    """Share of the leaf's place at rest (its inside, where the tool is not) that changed.
+
+    Why: a leaf that turned by a useful angle leaves its place or shows it with its texture
+    and shading moved, so almost all of it changes; a leaf that slipped off the ring and sprang
+    back leaves it as it was, while the ring and its sweep change pixels around it that a turn
+    of the twin's leaf half-explains.  Saved bench attempts (pp-philodendron + anthurium,
+    21 images): every moved leaf 0.82–1.00, every one that had not moved 0.00–0.32."""
+    inner = _erode(rest, STILL_ERODE_PX) & ~near_tool
+    n = int(inner.sum())
+    return float((changed & inner).sum() / n) if n else 1.0
 
 
 def _fit_tool(tool: np.ndarray, changed: np.ndarray) -> tuple[np.ndarray, str]:

@@ -97,6 +97,24 @@ def test_a_leaf_that_did_not_move_keeps_its_rest_coverage(scene):
     assert "did not move" in got.notes[0]
 
 
+def test_a_leaf_still_at_rest_is_not_measured_from_changes_beside_it(scene):
+    # the leaf slipped off the ring and sprang back; something of the hidden side's colour
+    # (a neighbour's underside, swept along) came in where the twin's turned leaf would be
+    tw, lf = scene
+    rng = np.random.default_rng(5)
+    m = LeafMotion(lf.base, np.array([1.0, 0, 0]), np.radians(140))
+    pred = predict_coverage(tw, 10, m, cam_pose(), INTR, "underside")
+    beside = pred.visible_mask & ~pred.rest_leaf_mask
+    ys, xs = np.nonzero(beside)
+    beside &= np.arange(beside.shape[1])[None, :] < np.median(xs)  # half of it
+    assert beside.sum() > 500
+    before = paint(pred, rng, at_rest=True)
+    after = paint(pred, rng, at_rest=True, extra=(beside, BACK))
+    got = measure_coverage(after, pred, image_before=before)
+    assert got.coverage == pred.rest_coverage == 0.0
+    assert "still where it was" in got.notes[-1]
+
+
 DARK = (45, 45, 50)  # the ring tool
 
 
