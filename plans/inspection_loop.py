@@ -74,6 +74,7 @@ class LeafInspection:
         self._avoid: set = set()  # (θ, placement) the leaf slipped off / did not follow
         self._min_beta = 0.0
         self._hinge = 0  # hinge hypothesis planned under
+        self._slips = 0  # slips under it so far
 
     # ---- planning --------------------------------------------------------------------------
     def choose(self) -> InspectionChoice | Skip:
@@ -240,10 +241,16 @@ class LeafInspection:
             self._min_beta = abs(ch.params.beta) + np.radians(5)  # it moved, but not enough
         elif (ch is not None and np.isfinite(rest) and c <= rest + 0.1
               and ch.params.manipulation.path == "arc"):
-            # the leaf did not turn (slipped off the ring): the hinge guess may be wrong — the
-            # ring circled the wrong axis; plan under the next hypothesis, from another pose
-            self._hinge, self._min_beta, self._prefer = self._hinge + 1, 0.0, {}
+            # the leaf did not turn (slipped off the ring): another θ and ring pose first; a
+            # second slip says the hinge guess may be wrong (the ring circled the wrong axis):
+            # the next hypothesis.  Why not at once: on the eight-preset bench two leaves that
+            # slipped once moved at the next θ under the same hinge, and slipped again under
+            # the next hinge when the slip was read as a wrong hinge
+            self._slips += 1
+            self._prefer = {}
             self._avoid.add((round(ch.params.theta, 6), ch.params.placement))
+            if self._slips >= 2:
+                self._hinge, self._min_beta, self._slips = self._hinge + 1, 0.0, 0
         else:  # it did not do what the twin said: avoid the same θ and placement
             self._prefer = {}
             if ch is not None:
@@ -282,6 +289,7 @@ class LeafInspection:
              "attempts": self.attempts, "outcome": self.outcome, "history": self.history,
              "tried": [list(k) for k in self.tried], "done_segments": self.done_segments,
              "angle_rad": self.angle, "min_beta_rad": self._min_beta, "hinge": self._hinge,
+             "slips": self._slips,
              "avoid": [[th, pl.to_json()] for th, pl in sorted(
                  self._avoid, key=lambda a: (a[0], str(a[1])))],
              "skip": None if self.skip is None else {"reason": self.skip.reason,
@@ -303,7 +311,7 @@ class LeafInspection:
         li.tried = {tuple(k) for k in d["tried"]}
         li.done_segments = list(d["done_segments"])
         li.angle, li._min_beta = d.get("angle_rad"), float(d.get("min_beta_rad", 0.0))
-        li._hinge = int(d.get("hinge", 0))
+        li._hinge, li._slips = int(d.get("hinge", 0)), int(d.get("slips", 0))
         li._avoid = {(float(th), ToolPlacement.from_json(pl)) for th, pl in d.get("avoid", [])}
         if d.get("skip"):
             li.skip = Skip(li.leaf_id, d["skip"]["reason"], d["skip"].get("details", {}))

@@ -147,12 +147,15 @@ def leaf_model(twin, leaf_id: int) -> LeafModel:
     if chain:
         petiole = int(chain[0].id)
         hinges.append(np.asarray(chain[0].polyline.points[0], float))  # petiole on its stem
-        if len(chain) > 1:  # petioles merged near the main stem (a rosette): its attachment
+        if len(chain) > 1:  # the stem it starts on, where that reaches the main stem
             hinges.append(np.asarray(chain[-1].polyline.points[0], float))
-    hinges.append(base)
-    # farthest first: an arc about a hinge guessed too far is flatter than the true one and still
-    # turns the leaf the right way; one guessed too near sweeps the ring inward and off the blade
-    hinges.sort(key=lambda h: -float(np.linalg.norm(centre - h)))
+    hinges.append(base)  # the blade base, nearest the blade: last
+    # the petiole's own start first: where the twin's chain has more than one side stem (the
+    # peppers' and chroma-belize's branches) the petiole starts on a branch, and the chain's
+    # far end is the branch's start on the main stem.  Twins from sampled clouds, eight presets,
+    # leaves > 5 cm: in all 12 such chains the petiole's start was nearer the true attachment
+    # (0.3–8.6 cm) than the chain's far end (1.9–13 cm), which the old farthest-first order
+    # planned under first.  (Rosettes' chains are one petiole long: their order is unchanged.)
     hinge = hinges[0]
     s = c.shape
     length = float("nan") if s is None else float(s.length_obb)

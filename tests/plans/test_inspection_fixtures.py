@@ -80,6 +80,7 @@ def registration_at_site(station_cfg, site, yaw=0.4):
 class GeometricPrediction:
     coverage: float
     side: str
+    rest_coverage: float = float("nan")  # the loop tells a slip by it (unknown: no slip test)
 
 
 def facing_coverage(twin, leaf_id, motion, T_cam_plant, intrinsics, side, **kw):

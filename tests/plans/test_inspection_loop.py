@@ -1,3 +1,4 @@
+import dataclasses
 import json
 from dataclasses import dataclass
 
@@ -14,7 +15,7 @@ from test_inspection_fixtures import (
 from drivers.interfaces import Contact, ContactDetected, SafetyViolation
 from plans import primitives as P
 from plans.inspection_loop import InspectionStateError, LeafInspection
-from plans.inspection_policy import InspectionContext, PolicySettings
+from plans.inspection_policy import InspectionContext, PolicySettings, Skip
 
 
 @dataclass
@@ -73,6 +74,34 @@ def ctx_factory(station_cfg, site, robot, limits, home):
                                  settings=st, predict=facing_coverage, motion=Motion,
                                  measure=lambda img, pred, **k: Measured(next(it)))
     return make
+
+
+@pytest.mark.slow
+def test_a_slip_tries_another_pose_first_and_a_second_one_the_next_hinge(ctx_factory, home):
+    ctx = ctx_factory([0.0, 0.0, 0.0])
+    base = ctx.predict
+    ctx.predict = lambda *a, **k: dataclasses.replace(base(*a, **k), rest_coverage=0.0)
+    li = LeafInspection(ctx, 4, "auto", threshold=0.75, attempts=3)
+    assert len(P.leaf_model(ctx.twin, 4).hinges) == 2
+    dev = FakeDevices(home)
+    hinges = []
+    r = li.choose()
+    while not isinstance(r, Skip):
+        li.align(dev, "turntable")
+        li.position(dev, "arm")
+        li.manipulate(dev, "arm")
+        li.capture(dev, "camera")
+        li.retract(dev, "arm")
+        hinges.append(li.choice.candidate.hinge)
+        if not li.adjust(0.0):  # measured at rest: the leaf slipped off the ring
+            break
+        r = li.choice
+    assert hinges[:2] == [0, 0]  # the first slip: another θ / ring pose, the same hinge
+    p1, p2 = (h["params"] for h in li.history[:2])
+    assert (p1["theta_rad"], p1["placement"]) != (p2["theta_rad"], p2["placement"])
+    assert li._hinge == 1  # the second: the next hinge hypothesis
+    back = LeafInspection.from_json(ctx, json.loads(json.dumps(li.to_json(), default=float)))
+    assert back._hinge == 1 and back._slips == 0
 
 
 @pytest.mark.slow

@@ -151,15 +151,15 @@ def test_hinge_hypotheses_follow_the_petiole_chain_to_the_stem():
                     base=lower[0], polyline=Polyline(lower, np.array([0.002, 0.002])), parent=2)
     comps = [replace(c, parent=5) if c.id == 3 else c for c in tw.components] + [low]
     lf = P.leaf_model(replace(tw, components=comps), 4)
-    # farthest from the blade first: the chain's start on the stem, where the petiole
-    # starts, the blade base
-    np.testing.assert_allclose(lf.hinges[0], [0, 0, 0.12])
-    np.testing.assert_allclose(lf.hinges[1], [0, 0, 0.15])
+    # where the petiole starts (on its branch) first, then the branch's start on the stem,
+    # then the blade base
+    np.testing.assert_allclose(lf.hinges[0], [0, 0, 0.15])
+    np.testing.assert_allclose(lf.hinges[1], [0, 0, 0.12])
     np.testing.assert_allclose(lf.hinges[2], lf.centre - [0.03, 0, 0])
     assert lf.petiole == 3
-    np.testing.assert_allclose(lf.hinge, [0, 0, 0.12])
-    np.testing.assert_allclose(lf.with_hinge(1).hinge, [0, 0, 0.15])
-    np.testing.assert_allclose(lf.with_hinge(1).transformed(np.eye(4)).hinges[1], [0, 0, 0.15])
+    np.testing.assert_allclose(lf.hinge, [0, 0, 0.15])
+    np.testing.assert_allclose(lf.with_hinge(1).hinge, [0, 0, 0.12])
+    np.testing.assert_allclose(lf.with_hinge(1).transformed(np.eye(4)).hinges[1], [0, 0, 0.12])
 
 
 def _flat_leaf(length=0.065, width=0.04, n=60):
