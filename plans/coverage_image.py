@@ -173,7 +173,8 @@ def measure_coverage(image_rgb: np.ndarray, prediction: CoveragePrediction, *,
         if pred.repredict is not None and pred.motion is not None:
             pred, fit_note, overlap = _fit_turn(pred, changed, rest, margin_px, near_tool)
             notes.append(fit_note)
-            left = _left_rest(changed, rest, near_tool)
+            left = _left_rest(changed, pred.rest_leaf_mask if pred.rest_leaf_mask is not None
+                              else rest, near_tool)  # its place, moved by the fitted shift
             if left < STILL_SHARE and overlap < STILL_SHARE:
                 rc = pred.rest_coverage if np.isfinite(pred.rest_coverage) else 0.0
                 return MeasuredCoverage(float(rc), rest_vis.copy(), notes + [
