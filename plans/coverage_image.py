@@ -165,19 +165,16 @@ def measure_coverage(image_rgb: np.ndarray, prediction: CoveragePrediction, *,
     if before is not None:
         roi0 = _dilate(pred.leaf_mask | rest, margin_px)
         if (changed & roi0).sum() < MIN_SAMPLES:
-            rc = pred.rest_coverage if np.isfinite(pred.rest_coverage) else 0.0
-            return MeasuredCoverage(float(rc), rest_vis.copy(),
-                                    notes + ["nothing changed near the leaf: it did not move "
-                                             "(slipped or was never touched); the twin's "
-                                             "coverage at rest"])
+            return _at_rest(pred, rest_vis, notes + [
+                "nothing changed near the leaf: it did not move (slipped or was never "
+                "touched); the twin's coverage at rest"])
         if pred.repredict is not None and pred.motion is not None:
             pred, fit_note, overlap = _fit_turn(pred, changed, rest, margin_px, near_tool)
             notes.append(fit_note)
             left = _left_rest(changed, pred.rest_leaf_mask if pred.rest_leaf_mask is not None
                               else rest, near_tool)  # its place, moved by the fitted shift
             if left < STILL_SHARE and overlap < STILL_SHARE:
-                rc = pred.rest_coverage if np.isfinite(pred.rest_coverage) else 0.0
-                return MeasuredCoverage(float(rc), rest_vis.copy(), notes + [
+                return _at_rest(pred, rest_vis, notes + [
                     f"the leaf is still where it was: {100 * left:.0f}% of its place at rest "
                     f"changed and no turn of it fits the change (overlap {overlap:.2f}); it "
                     f"slipped off the ring: the twin's coverage at rest"])
@@ -362,6 +359,13 @@ def _fit_turn(pred: CoveragePrediction, changed: np.ndarray, rest: np.ndarray,
             f"{np.degrees(a0):.1f}°), shift ({dx}, {dy}) px, the moved leaf ({hx}, {hy}) px "
             f"more, overlap {sc:.2f}")
     return _shifted_leaf(_shifted(at(best), dx, dy), hx, hy), note, sc
+
+
+def _at_rest(pred: CoveragePrediction, rest_vis: np.ndarray, notes: list[str]
+             ) -> MeasuredCoverage:
+    """The measurement of a leaf that did not move: what the twin shows of it at rest."""
+    rc = pred.rest_coverage if np.isfinite(pred.rest_coverage) else 0.0
+    return MeasuredCoverage(float(rc), rest_vis.copy(), notes)
 
 
 def _left_rest(changed: np.ndarray, rest: np.ndarray, near_tool: np.ndarray) -> float:
