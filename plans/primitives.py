@@ -321,11 +321,35 @@ def twin_height_tol(cells: np.ndarray, heights: np.ndarray) -> float:
     return max(SUPPORT_TOL, 2.0 * noise)
 
 
+SUPPORT_CELL = 0.004  # m: ring_support's grid in the blade plane
+
+
+def _blade_grid(leaf: LeafModel, cell: float):
+    """The twin blade's points in its own frame — U along q_i, V across, W along the top
+    normal — and their cells (iu, jv) on a grid of ``cell`` with origin (u0, v0) and nu × nv
+    cells, two empty ones round the blade: ring_support's height field."""
+    v_ax = np.cross(leaf.normal, leaf.axis)
+    P = np.asarray(leaf.points, float) - leaf.centre
+    U, V, W = P @ leaf.axis, P @ v_ax, P @ leaf.normal
+    u0, v0 = U.min() - 2 * cell, V.min() - 2 * cell
+    nu = int(np.ceil((U.max() - u0) / cell)) + 3
+    nv = int(np.ceil((V.max() - v0) / cell)) + 3
+    iu, jv = ((U - u0) / cell).astype(int), ((V - v0) / cell).astype(int)
+    return U, V, W, u0, v0, nu, nv, iu, jv
+
+
+def leaf_height_tol(leaf: LeafModel, cell: float = SUPPORT_CELL) -> float:
+    """:func:`twin_height_tol` of a twin leaf on ring_support's grid: one per leaf, where
+    ring_support is asked for every ring pose."""
+    _, _, W, _, _, _, nv, iu, jv = _blade_grid(leaf, cell)
+    return twin_height_tol(iu * nv + jv, W)
+
+
 def ring_support(leaf: LeafModel, offset: float, across: float = 0.0, *, side: str = "below",
                  tilt: float = 0.0, heading: float | None = None,
                  radius: float = RING_CENTRE_RADIUS,
                  margin: float = SUPPORT_MARGIN, tol: float | None = None,
-                 cell: float = 0.004) -> float:
+                 cell: float = SUPPORT_CELL) -> float:
     """How well a ring centred ``offset`` along q_i and ``across`` sideways from the blade
     centre holds the blade, in [0, 1] (0: it would hold it only by its tip or by one side edge,
     where it slips off).
@@ -334,25 +358,19 @@ def ring_support(leaf: LeafModel, offset: float, across: float = 0.0, *, side: s
     crosses the blade near its tip and base, and a blade drooping toward its tip is lifted by
     the tip.  The blade's outline and heights come from the twin's points (a grid in the blade
     plane); the tube points over the blade that meet it first (within ``tol``, the twin's
-    height error (:func:`twin_height_tol` unless given), of the first; the ring plane
-    through the placement point, tilted by
-    ``tilt`` about q_i) must include one well inside the outline (``margin``), or rest on both
-    side edges away from the tip — the rule a ring holds a blade by.  With ``heading`` (the
-    handle's direction, as in :class:`ToolPlacement`) the handle counts too: it is 2 mm
-    thicker than the tube, so a handle run under the blade's tip lifts it by the tip."""
+    height error (:func:`leaf_height_tol` unless given), of the first; the ring plane
+    through the placement point, tilted by ``tilt`` about q_i) must include one well inside
+    the outline (``margin``), or rest on both side edges away from the tip — the rule a ring
+    holds a blade by.  With ``heading`` (the handle's direction, as in :class:`ToolPlacement`)
+    the handle counts too: it is 2 mm thicker than the tube, so a handle run under the blade's
+    tip lifts it by the tip."""
     from scipy import ndimage
 
-    v_ax = np.cross(leaf.normal, leaf.axis)
-    P = np.asarray(leaf.points, float) - leaf.centre
-    U, V, W = P @ leaf.axis, P @ v_ax, P @ leaf.normal
-    if side == "above":
-        W = -W  # a push meets the highest blade points first
-    u0, v0 = U.min() - 2 * cell, V.min() - 2 * cell
-    nu = int(np.ceil((U.max() - u0) / cell)) + 3
-    nv = int(np.ceil((V.max() - v0) / cell)) + 3
-    iu, jv = ((U - u0) / cell).astype(int), ((V - v0) / cell).astype(int)
+    U, V, W, u0, v0, nu, nv, iu, jv = _blade_grid(leaf, cell)
     if tol is None:
         tol = twin_height_tol(iu * nv + jv, W)
+    if side == "above":
+        W = -W  # a push meets the highest blade points first
     occ = np.zeros((nu, nv), bool)
     occ[iu, jv] = True
     low = np.full((nu, nv), np.inf)
@@ -495,6 +513,7 @@ def rank_placements(ctx: PlanningContext, leaf_world: LeafModel, placements,
     sh = ctx.shoulder()
     T_fl = np.linalg.inv(ctx.scene.robot.tool["T_flange_tcp"])
     support_cache: dict = {}
+    tol = leaf_height_tol(leaf_world)
     v_ax = np.cross(leaf_world.normal, leaf_world.axis)
     width = max(float(np.ptp((np.asarray(leaf_world.points) - leaf_world.centre) @ v_ax)), 1e-3)
     out = []
@@ -524,7 +543,7 @@ def rank_placements(ctx: PlanningContext, leaf_world: LeafModel, placements,
                round(head, 4))
         if key not in support_cache:
             support_cache[key] = ring_support(leaf_world, pl.offset, pl.across, side=pl.side,
-                                              tilt=pl.tilt, heading=head)
+                                              tilt=pl.tilt, heading=head, tol=tol)
         sup = support_cache[key]
         wrist = []
         for T in (T_c, T_std, T_pre):
