@@ -239,22 +239,20 @@ class LeafInspection:
         rest = getattr(ch.prediction, "rest_coverage", float("nan")) if ch else float("nan")
         if ch is not None and c >= ch.predicted_coverage - 0.15:
             self._min_beta = abs(ch.params.beta) + np.radians(5)  # it moved, but not enough
-        elif (ch is not None and np.isfinite(rest) and c <= rest + 0.1
-              and ch.params.manipulation.path == "arc"):
-            # the leaf did not turn (slipped off the ring): another θ and ring pose first; a
-            # second slip says the hinge guess may be wrong (the ring circled the wrong axis):
-            # the next hypothesis.  Why not at once: on the eight-preset bench two leaves that
-            # slipped once moved at the next θ under the same hinge, and slipped again under
-            # the next hinge when the slip was read as a wrong hinge
-            self._slips += 1
-            self._prefer = {}
-            self._avoid.add((round(ch.params.theta, 6), ch.params.placement))
-            if self._slips >= 2:
-                self._hinge, self._min_beta, self._slips = self._hinge + 1, 0.0, 0
         else:  # it did not do what the twin said: avoid the same θ and placement
             self._prefer = {}
             if ch is not None:
                 self._avoid.add((round(ch.params.theta, 6), ch.params.placement))
+            if (ch is not None and np.isfinite(rest) and c <= rest + 0.1
+                    and ch.params.manipulation.path == "arc"):
+                # the leaf did not turn (slipped off the ring): a second slip says the hinge
+                # guess may be wrong (the ring circled the wrong axis): the next hypothesis.
+                # Why not at the first: on the eight-preset bench two leaves that slipped once
+                # moved at the next θ under the same hinge, and slipped again under the next
+                # hinge when the slip was read as a wrong hinge
+                self._slips += 1
+                if self._slips >= 2:
+                    self._hinge, self._min_beta, self._slips = self._hinge + 1, 0.0, 0
         r = self.choose()
         return not isinstance(r, Skip)
 
