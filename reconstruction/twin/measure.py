@@ -35,6 +35,7 @@ BASE_GAP_MIN = 0.005  # m: two voxels; closer gaps are the voxel grid's (sampled
 BASE_GAP_MAX = 0.03  # m: farther, the petiole end is not this blade's
 BASE_GAP_COS = 0.7  # the gap continues the midrib's first ~1 cm this well
 MIDRIB_START = 8  # path points (~1 cm) that give the midrib's direction at the base
+BASE_INTERIOR = 0.0025  # m: a base hint's nearest surface point this far inside the outline
 
 
 @dataclass
@@ -141,6 +142,17 @@ def _base_gap(hint: np.ndarray, mid: np.ndarray) -> float:
     return gap if cos > BASE_GAP_COS else 0.0
 
 
+def _inside(sm: np.ndarray, tri: np.ndarray, i: int) -> float:
+    """Distance (m) from surface point ``i`` to the nearest point on the mesh's outline (its
+    edges used by one triangle only); 0 without an outline."""
+    e = np.sort(np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]]), axis=1)
+    u, c = np.unique(e, axis=0, return_counts=True)
+    edge = np.unique(u[c == 1].ravel())
+    if not len(edge):
+        return 0.0
+    return float(np.linalg.norm(sm[edge] - sm[i], axis=1).min())
+
+
 def measure_leaf(points: np.ndarray, base_hint: np.ndarray | None) -> LeafMeasure:
     """Measure one leaf from its points (m, in W); ``base_hint`` is where it joins its
     petiole or stem, if known (else the principal-axis end nearer the z axis)."""
@@ -189,7 +201,8 @@ def measure_leaf(points: np.ndarray, base_hint: np.ndarray | None) -> LeafMeasur
     # geodesic diameter: then the base is the diameter's other end (the far end from the tip)
     d_tip = dijkstra(g, directed=False, indices=tip)
     far = int(np.argmax(np.where(np.isfinite(d_tip), d_tip, -1)))
-    if d[tip] < MIN_DIAMETER_SHARE * d_tip[far]:
+    if d[tip] < MIN_DIAMETER_SHARE * d_tip[far] or (
+            base_hint is not None and _inside(sm, tri, b) > BASE_INTERIOR):
         b = far
         d, pred = dijkstra(g, directed=False, indices=b, return_predecessors=True)
         reach = np.isfinite(d)

@@ -25,6 +25,18 @@ def test_a_base_hint_in_the_blade_middle_still_measures_the_whole_blade():
     assert min(m.base[0], m.tip[0]) < 0.005 and max(m.base[0], m.tip[0]) > L - 0.005
 
 
+def test_a_base_hint_inside_the_outline_near_the_base_is_not_the_blade_base():
+    # a stem passing under the blade 2.2 cm in from its base: the path from there to the tip
+    # is 0.73 of the blade's diameter, which the 0.7-share rule takes for a base; but the
+    # hint lies inside the outline (a petiole meets its blade at the edge)
+    L, W = 0.08, 0.03
+    m = measure_leaf(_blade(L, W), np.array([0.022, 0.0, 0.0]))
+    assert abs(m.length - L) < 0.004
+    assert min(m.base[0], m.tip[0]) < 0.005
+    edge = measure_leaf(_blade(L, W), np.array([-0.001, 0.0, 0.0]))  # at the edge: kept
+    assert edge.base[0] < 0.005 and abs(edge.length - L) < 0.004
+
+
 def test_a_petiole_end_behind_the_blade_in_line_adds_the_missing_base():
     L, W = 0.08, 0.03
     p = _blade(L, W)
