@@ -21,7 +21,8 @@ from reconstruction.twin.loading import load_input
 from reconstruction.twin.ply import write_ply
 from sim.bench import format_table, write_json
 from sim.plants.generator import build_plant
-from sim.plants.presets import preset_names
+from sim.plants.presets import get_preset, preset_names
+from sim.scan_visibility import seen_leaves
 from sim.twin_eval import DENSITY, NOISE, evaluate, sample_cloud, truth_for_points
 
 METHODS = {"ours": ("ours", "surface"), "paper": ("paper", "paper")}
@@ -100,9 +101,12 @@ def _recon_settings(ply: Path) -> dict:
 
 
 def run(plants=None, json_path=None, *, density=DENSITY, noise=NOISE, seed=0,
-        splats: Path | None = None, plant_seed: int | None = None) -> dict:
+        splats: Path | None = None, plant_seed: int | None = None,
+        station_cfg: dict | None = None) -> dict:
     """``plant_seed``: the generator seed of the plants (None: each preset's own); the
-    reconstructions must be of those plants (a simulated station scans ``sim.seed``)."""
+    reconstructions must be of those plants (a simulated station scans ``sim.seed``).  With
+    ``station_cfg`` (the simulated station's file), each reconstruction row also counts the
+    true leaves that station's scan shows at all (:mod:`sim.scan_visibility`)."""
     plants = list(plants or preset_names())
     rows, fig = [], {"sampled": {m: {} for m in METHODS}, "reconstruction": {m: {} for m in
                                                                           METHODS}}
@@ -123,6 +127,9 @@ def run(plants=None, json_path=None, *, density=DENSITY, noise=NOISE, seed=0,
                 truth = np.full(len(c.gaussians), -1)  # truth per Gaussian, as labels.txt
                 truth[ok] = truth_for_points(p, c.gaussians[ok])
                 sources.append(("recon", sp, truth, c, t_surf))
+                scan = (None if station_cfg is None else seen_leaves(
+                    station_cfg, name, get_preset(name).default_seed if plant_seed is None
+                    else plant_seed))
             for src, path, truth, cloud, t_surf in sources:
                 for m, (det, meas) in METHODS.items():
                     t0 = time.perf_counter()
@@ -138,14 +145,26 @@ def run(plants=None, json_path=None, *, density=DENSITY, noise=NOISE, seed=0,
                         ev["surface_points"] = int(len(cloud.points))
                         ev["surface_seconds"] = round(t_surf, 2)
                         ev["splats"] = _recon_settings(path)
+                        if scan is not None:
+                            ev["scan"] = scan
                     key = "sampled" if src == "sampled" else "reconstruction"
                     fig[key][m][name] = ev
                     rows.append(_row(name, src, m, ev, secs))
+                    if "scan" in ev and m == "ours":
+                        sc = ev["scan"]
+                        rows.append((f"{name:16s} scan", f"{sc['seen']} of {sc['leaves']} true "
+                                     f"leaves shown with ≥ {sc['seen_px']} px in some view of "
+                                     f"{sc['views']}; unseen: " + (", ".join(
+                                         f"{u['leaf_id']} ({u['max_px']} px)"
+                                         for u in sc["unseen"]) or "none")))
     for key in ("sampled", "reconstruction"):
         for m in METHODS:
             if fig[key][m]:
                 fig[key][m]["total"] = _totals(list(fig[key][m].values()))
                 t = fig[key][m]["total"]
+                scans = [e["scan"] for e in fig[key][m].values() if "scan" in e]
+                if scans:
+                    t["seen_in_scan"] = sum(sc["seen"] for sc in scans)
 
                 def g(k, fmt, t=t):
                     return "n/a" if t[k] is None else format(t[k], fmt)
@@ -155,7 +174,9 @@ def run(plants=None, json_path=None, *, density=DENSITY, noise=NOISE, seed=0,
                              f"seg {t['segmented_pct']:.1f}%  det {t['detected_pct']:.1f}%  "
                              f"false {t['false_detections']}  L {g('length_mae', '.2f')} cm  "
                              f"W {g('width_mae', '.2f')} cm  A {g('area_mre_pct', '.1f')}%  "
-                             f"H {g('height_mae', '.2f')} cm  ({n_pl} of {len(plants)} plants)"))
+                             f"H {g('height_mae', '.2f')} cm  ({n_pl} of {len(plants)} plants"
+                             + (f"; the scans show {t['seen_in_scan']} of {t['true_leaves']} "
+                                "leaves" if "seen_in_scan" in t else "") + ")"))
     missing = [n for n in plants if n not in fig["reconstruction"]["ours"]]
     if missing and any(fig["reconstruction"][m] for m in METHODS):
         fig["reconstruction"]["missing"] = missing
@@ -203,5 +224,6 @@ def _run_cli(a, load_station_cfg) -> int:
         sim_cfg = (load_station_cfg(None) or {}).get("sim", {}) or {}
         plant_seed = int(sim_cfg.get("seed", 0))
     run(a.plants or None, a.json, density=a.density, noise=a.noise, seed=a.seed,
-        splats=a.splats, plant_seed=plant_seed)
+        splats=a.splats, plant_seed=plant_seed,
+        station_cfg=None if a.splats is None else load_station_cfg(None))
     return 0
