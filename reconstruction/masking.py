@@ -122,16 +122,23 @@ class LightboxMasker(Masker):
     # -- pieces (public so they can be inspected and tested) --
     def marker_mask(self, image_rgb: np.ndarray) -> np.ndarray:
         """Pixels inside detected ArUco markers (the pot marker and the turntable's)."""
+        return self._markers(image_rgb)[0]
+
+    def _markers(self, image_rgb: np.ndarray) -> tuple[np.ndarray, float]:
+        """(:meth:`marker_mask`, the largest detected marker's area in pixels; 0 if none)."""
         gray = cv2.cvtColor(image_rgb, cv2.COLOR_RGB2GRAY)
         corners, found, _ = self._detector.detectMarkers(gray)
         out = np.zeros(gray.shape, np.uint8)
+        biggest = 0.0
         if found is not None:
             for c in corners:
-                cv2.fillConvexPoly(out, np.round(c.reshape(4, 2)).astype(np.int32), 1)
+                quad = c.reshape(4, 2).astype(np.float32)
+                cv2.fillConvexPoly(out, np.round(quad).astype(np.int32), 1)
+                biggest = max(biggest, float(cv2.contourArea(quad)))
             r = self.params.marker_dilate_px
             if r > 0:
                 out = cv2.dilate(out, np.ones((2 * r + 1, 2 * r + 1), np.uint8))
-        return out.astype(bool)
+        return out.astype(bool), biggest
 
     def colour_mask(self, image_rgb: np.ndarray) -> np.ndarray:
         """Saturated pixels: leaves (green, red, variegated), terracotta, brown soil."""
@@ -167,7 +174,7 @@ class LightboxMasker(Masker):
         img = _check_image(image_rgb)
         p = self.params
         ctx = context or MaskContext()
-        markers = self.marker_mask(img)
+        markers, marker_px = self._markers(img)
         fg = self.colour_mask(img)
         bg_img = ctx.background
         if bg_img is None and self.background is not None:
@@ -175,7 +182,7 @@ class LightboxMasker(Masker):
         if bg_img is not None:
             fg |= self.background_mask(img, _check_image(bg_img))
         elif p.attach_dark:
-            fg |= self._attached_dark(img, fg & ~markers, markers)
+            fg |= self._attached_dark(img, fg & ~markers, markers, marker_px)
         fg &= ~markers
         if p.close_px > 0:
             k = np.ones((p.close_px, p.close_px), np.uint8)
@@ -187,8 +194,9 @@ class LightboxMasker(Masker):
             fg = _fill_small_holes(fg, p.fill_holes_px)
         return fg & ~markers
 
-    def _attached_dark(self, img, fg, markers) -> np.ndarray:
-        """Dark achromatic regions (a black pot, deep shade) touching the coloured plant."""
+    def _attached_dark(self, img, fg, markers, marker_px: float = 0.0) -> np.ndarray:
+        """Dark achromatic regions (a black pot, deep shade) touching the coloured plant.
+        ``marker_px``: the largest detected marker's area in this image (0: none found)."""
         p = self.params
         if not fg.any():
             return np.zeros_like(fg)
@@ -203,7 +211,11 @@ class LightboxMasker(Masker):
         if not len(touching):
             return np.zeros_like(fg)
         # black cells of a marker the plant hides in part border the marker's white: reject
-        # dark components whose surroundings (outside the plant) are mostly white
+        # dark components whose surroundings (outside the plant) are mostly white ... unless
+        # larger than any whole marker in the image, which no marker's black part is: a black
+        # pot stands against the white lightbox (its surroundings are white too).  Measured
+        # (7 presets, 6 stops × 4 eyes): the dark parts that are not plant reach 0.36 of the
+        # largest marker, a black pot in full view 1.2–4
         cand = np.isin(lab, touching).astype(np.uint8)
         k = np.ones((2 * p.ring_px + 1, 2 * p.ring_px + 1), np.uint8)
         ring_lab = cv2.dilate(lab.astype(np.float32) * cand, k).astype(np.int32)
@@ -211,7 +223,9 @@ class LightboxMasker(Masker):
         white = (hsv[..., 2] >= p.white_min) & (hsv[..., 1] < p.sat_min)
         n_ring = np.bincount(ring_lab[ring], minlength=n)
         n_white = np.bincount(ring_lab[ring & white], minlength=n)
-        ok = [i for i in touching if n_white[i] <= p.ring_white_frac * max(n_ring[i], 1)]
+        area = np.bincount(lab.ravel(), minlength=n)
+        ok = [i for i in touching if n_white[i] <= p.ring_white_frac * max(n_ring[i], 1)
+              or (marker_px > 0 and area[i] > marker_px)]
         return np.isin(lab, ok)
 
     def _keep_attached(self, fg: np.ndarray) -> np.ndarray:
