@@ -16,6 +16,7 @@ from reconstruction.masking import (
     iou,
 )
 from sim import ids
+from sim.plants.generator import POT_ID
 from sim.scan_render import render_scan
 from sim.station import build_sim_station
 from station.station_file import load_station_file
@@ -59,18 +60,11 @@ def test_a_black_pot_against_the_white_lightbox_is_kept(cfg, plant):
     # the dark pot's surroundings are mostly white (the lightbox), like a marker's black
     # cells; but it is larger than any whole marker in the image, which no marker's black
     # part is (before: 0.0 of the pot in these views; masking IoU 0.62 / 0.81 over 4 stops)
-    from sim.plants.model import ComponentKind
-
-    station = build_sim_station(cfg, plant_name=plant, with_arm=False)
-    with station:
-        scan = render_scan(station, stops=1, detect=False, progress=False)
-        truth = {eye: station.world.last_truth[eye].ids for eye in station.world.last_truth}
-    pot = [c.id for c in station.world.plant.components if c.kind == ComponentKind.POT]
+    views, truth = _views(cfg, plant)
     m = LightboxMasker()
-    for v in scan.views:
+    for v in views:
         if v.eye.startswith("zed-lower"):  # the pot face-on, in full view
-            on_pot = np.isin(truth[v.eye], pot)
-            assert m.mask(v.image)[on_pot].mean() >= 0.95
+            assert m.mask(v.image)[truth[v.eye] == POT_ID].mean() >= 0.95
 
 
 def test_turntable_and_markers_are_removed(cfg):
