@@ -142,15 +142,12 @@ def _base_gap(hint: np.ndarray, mid: np.ndarray) -> float:
     return gap if cos > BASE_GAP_COS else 0.0
 
 
-def _inside(sm: np.ndarray, tri: np.ndarray, i: int) -> float:
-    """Distance (m) from surface point ``i`` to the nearest point on the mesh's outline (its
-    edges used by one triangle only); 0 without an outline."""
-    e = np.sort(np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]]), axis=1)
-    u, c = np.unique(e, axis=0, return_counts=True)
-    edge = np.unique(u[c == 1].ravel())
-    if not len(edge):
+def _inside(sm: np.ndarray, outline: np.ndarray, i: int) -> float:
+    """Distance (m) from surface point ``i`` to the nearest of the ``outline`` points (the
+    vertices of edges used by one triangle only); 0 without an outline."""
+    if not len(outline):
         return 0.0
-    return float(np.linalg.norm(sm[edge] - sm[i], axis=1).min())
+    return float(np.linalg.norm(sm[outline] - sm[i], axis=1).min())
 
 
 def measure_leaf(points: np.ndarray, base_hint: np.ndarray | None) -> LeafMeasure:
@@ -180,7 +177,7 @@ def measure_leaf(points: np.ndarray, base_hint: np.ndarray | None) -> LeafMeasur
     mesh = SurfaceMesh(sm, tri)
     area = _surface_area(uv, tri, local_n, nrm)
     e = np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]])
-    e = np.unique(np.sort(e, axis=1), axis=0)
+    e, uses = np.unique(np.sort(e, axis=1), axis=0, return_counts=True)
     w = np.linalg.norm(sm[e[:, 0]] - sm[e[:, 1]], axis=1) + 1e-12
     n = len(sm)
     g = coo_matrix((w, (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
@@ -202,7 +199,7 @@ def measure_leaf(points: np.ndarray, base_hint: np.ndarray | None) -> LeafMeasur
     d_tip = dijkstra(g, directed=False, indices=tip)
     far = int(np.argmax(np.where(np.isfinite(d_tip), d_tip, -1)))
     if d[tip] < MIN_DIAMETER_SHARE * d_tip[far] or (
-            base_hint is not None and _inside(sm, tri, b) > BASE_INTERIOR):
+            base_hint is not None and _inside(sm, np.unique(e[uses == 1]), b) > BASE_INTERIOR):
         b = far
         d, pred = dijkstra(g, directed=False, indices=b, return_predecessors=True)
         reach = np.isfinite(d)
