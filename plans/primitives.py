@@ -35,6 +35,7 @@ from plans.timing import TimingSettings
 
 SIDES = {"lift": "below", "push": "above"}
 PETIOLE_REACH = 0.02  # m: a side stem ending this close to the blade base is its petiole
+ROSETTE_PETIOLE = 0.05  # m: a petiole this long from low on the main stem is a rosette's
 
 
 def _unit(v) -> np.ndarray:
@@ -149,6 +150,9 @@ def leaf_model(twin, leaf_id: int) -> LeafModel:
         hinges.append(np.asarray(chain[0].polyline.points[0], float))  # petiole on its stem
         if len(chain) > 1:  # the stem it starts on, where that reaches the main stem
             hinges.append(np.asarray(chain[-1].polyline.points[0], float))
+    crown = rosette_crown(twin)
+    if crown is not None:  # a rosette's leaf may turn where its petiole leaves the crown
+        hinges.append(crown)
     hinges.append(base)  # the blade base, nearest the blade: last
     # the petiole's own start first: where the twin's chain has more than one side stem (the
     # peppers' and chroma-belize's branches) the petiole starts on a branch, and the chain's
@@ -165,6 +169,46 @@ def leaf_model(twin, leaf_id: int) -> LeafModel:
         length = float(np.ptp(pts @ _unit(q)))
     return LeafModel(int(leaf_id), centre, n, _unit(q), hinge, length, pts, petiole,
                      tuple(hinges))
+
+
+def _polyline_length(P: np.ndarray) -> float:
+    return float(np.linalg.norm(np.diff(P, axis=0), axis=1).sum())
+
+
+def _rosette_petiole(main: np.ndarray, stem) -> bool:
+    """Whether side stem ``stem`` leaves the main stem (polyline ``main``, base first) lower
+    along it than its own length: a long petiole from the crown, not a short one up a stem."""
+    P = np.asarray(stem.polyline.points, float)
+    s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(main, axis=0), axis=1))]
+    k = int(np.argmin(np.linalg.norm(main - P[0], axis=1)))
+    return _polyline_length(P) >= ROSETTE_PETIOLE and s[k] < _polyline_length(P)
+
+
+def rosette_crown(twin) -> np.ndarray | None:
+    """The main stem's base when the twin is a rosette's (most side stems leaving the main stem
+    are petioles longer than the height they leave it at): a hinge hypothesis for every leaf,
+    after its petiole's start and before its blade base.
+
+    Why: a rosette's petioles run together from the crown, and the twin's segmentation takes
+    the bundle (or the longest petiole) for a main stem, so a petiole's start on it is 1-9 cm
+    above where the leaf turns (twins from sampled clouds, pp-philodendron, alocasia, anthurium,
+    leaves > 5 cm: mean 4.8 / 9.2 / 7.5 cm from the true attachment; the main stem's base
+    2.8 / 1.7 / 2.4; the blade base, the next hypothesis before, 13-25 cm).  It is not first:
+    planned about the crown the same nine bench leaves gave one contact stop and two more
+    skips (the wider arcs sweep into the neighbours' petioles).  On the stemmed presets
+    (peppers, croton, chroma-belize) petioles are 1-3 cm long and start higher up their stem
+    than that: no crown, their hypotheses are unchanged."""
+    mains = [c for c in twin.components if c.cls == "main_stem" and c.polyline is not None
+             and len(c.polyline.points) >= 2]
+    if len(mains) != 1:
+        return None
+    main = mains[0]
+    M = np.asarray(main.polyline.points, float)
+    side = [c for c in twin.components if c.cls == "side_stem" and c.parent == main.id
+            and c.polyline is not None and len(c.polyline.points) >= 2]
+    if len(side) >= 2 and 2 * sum(_rosette_petiole(M, c) for c in side) > len(side):
+        return M[0].copy()
+    return None
 
 
 def _stem_chain(twin, leaf, base) -> list:

@@ -252,3 +252,33 @@ def test_ring_support_counts_a_handle_crossing_a_side_margin():
     assert P.ring_support(wide, 0.0, heading=side) < P.ring_support(wide, 0.0) - 0.3
     assert P.ring_support(narrow, 0.0, heading=side) == pytest.approx(
         P.ring_support(narrow, 0.0))  # 14 mm clear of that margin: no matter
+
+
+def test_a_rosettes_leaves_may_turn_at_the_crown_before_the_blade_base():
+    from dataclasses import replace
+
+    from reconstruction.twin.model import Component, Polyline
+
+    tw = tiny_twin()  # a 3.5 cm petiole 5 cm up the stem: a stemmed plant, no crown
+    assert P.rosette_crown(tw) is None
+    assert len(P.leaf_model(tw, 4).hinges) == 2
+    # a second long petiole leaving the main stem 1 cm up it, and the first one made long
+    # (8 cm) from 2 cm up: most side stems on the main stem are a rosette's petioles
+    pet = np.array([[0, 0, 0.12], [0.0, 0, 0.15], [0.035, 0, 0.15]])
+    other = np.array([[0, 0, 0.11], [-0.02, 0, 0.16], [-0.06, 0, 0.18]])
+    comps = [replace(c, polyline=Polyline(pet, np.full(3, 0.002)), points=pet)
+             if c.id == 3 else c for c in tw.components]
+    comps.append(Component(5, "side_stem", other.mean(0), np.array([-1.0, 0, 0]), other, 3,
+                           base=other[0], polyline=Polyline(other, np.full(3, 0.002)),
+                           parent=2))
+    ros = replace(tw, components=comps)
+    np.testing.assert_allclose(P.rosette_crown(ros), [0, 0, 0.10])
+    lf = P.leaf_model(ros, 4)
+    # the petiole's start first, then the crown, then the blade base
+    np.testing.assert_allclose(lf.hinges[0], [0, 0, 0.12])
+    np.testing.assert_allclose(lf.hinges[1], [0, 0, 0.10])
+    np.testing.assert_allclose(lf.hinges[2], lf.centre - [0.03, 0, 0])
+    # one short petiole high on the stem beside one long low one: no majority, no crown
+    short = np.array([[0, 0, 0.25], [0.02, 0, 0.25]])
+    comps[-1] = replace(comps[-1], polyline=Polyline(short, np.full(2, 0.002)), points=short)
+    assert P.rosette_crown(replace(tw, components=comps)) is None
