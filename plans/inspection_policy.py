@@ -100,6 +100,15 @@ class PolicySettings:
     # priced one is not priced
     view_candidates: int = 4
     view_samples: int = 1500  # hidden-side samples the tool's rays are tested against
+    # the leaf turns further than planned: on the eight-preset bench (801385d, 27 motions that
+    # moved the leaf) the true turn was 0.85–1.78 × β, median 1.12, upper quartile 1.25 (the
+    # twin's hinge and lever are not the true ones, and the ring binds where its tube meets
+    # the blade, not at its centre).  A leaf turned past β slides behind the held ring: at
+    # 1.33 × β the ring hid 47 % of pepper-1 leaf 5's hidden side where the twin at β said 5 %.
+    # Each ring pose is priced with the tool at the turn β and at ``overshoot`` × β (the mean
+    # of the two coverages with the tool held there, the second at most the first); 1: priced
+    # at β only
+    overshoot: float = 1.25
 
 
 @dataclass
@@ -291,6 +300,7 @@ class InspectionContext:
         self.reach_caches: dict = {}  # (leaf id, θ) → plans.primitives.ReachCache
         self.ranked: dict = {}  # (leaf id, θ, side [, kind, hinge]) → ranked placements
         self.views: dict = {}  # (leaf id, θ, β, hinge) → ToolView
+        self.overshot: dict = {}  # (leaf id, θ, β, hinge) → coverage predicted at the turn
         if self.predict is None or self.motion is None:
             try:
                 from plans import coverage
@@ -467,13 +477,40 @@ class _Priced:
         return float(self.free[0][2])
 
 
-def _tool_view(ctx: InspectionContext, leaf: LeafModel, c: Candidate) -> ToolView:
-    key = (leaf.leaf_id, round(c.theta, 6), round(c.beta, 6), c.hinge)
+def _tool_view(ctx: InspectionContext, leaf: LeafModel, c: Candidate,
+               beta: float | None = None) -> ToolView:
+    beta = c.beta if beta is None else beta
+    key = (leaf.leaf_id, round(c.theta, 6), round(beta, 6), c.hinge)
     if key not in ctx.views:
-        ctx.views[key] = ToolView(ctx.twin, leaf.leaf_id, motion_for(ctx, leaf, c.beta),
+        ctx.views[key] = ToolView(ctx.twin, leaf.leaf_id, motion_for(ctx, leaf, beta),
                                   ctx.T_cam_plant(c.theta), c.side,
                                   ctx.settings.view_samples)
     return ctx.views[key]
+
+
+def _overshot(ctx: InspectionContext, leaf: LeafModel, c: Candidate):
+    """(ToolView, coverage without the tool) with the leaf turned ``overshoot`` × β, or None
+    when pricing at β only."""
+    f = float(ctx.settings.overshoot)
+    if not f > 1.0:
+        return None
+    beta = f * c.beta
+    key = (leaf.leaf_id, round(c.theta, 6), round(beta, 6), c.hinge)
+    if key not in ctx.overshot:
+        ctx.overshot[key] = float(predict(ctx, leaf, c.theta, beta, c.side).coverage)
+    return _tool_view(ctx, leaf, c, beta), ctx.overshot[key]
+
+
+def held_coverage(predicted: float, view: ToolView, over, T_plant_tcp: np.ndarray) -> float:
+    """Coverage with the tool held at ``T_plant_tcp`` (W): ``predicted`` (without the tool,
+    the leaf turned by β) less the tool's share; with ``over`` (:func:`_overshot`) the mean of
+    that and the same with the leaf turned further — never credited above β's, so the
+    prediction at β stays the bound the pricing in :func:`choose` relies on."""
+    seen = predicted * (1.0 - view.hidden_share(T_plant_tcp))
+    if over is None:
+        return seen
+    view_o, predicted_o = over
+    return 0.5 * (seen + min(predicted_o, predicted) * (1.0 - view_o.hidden_share(T_plant_tcp)))
 
 
 def st_min_predicted(ctx: InspectionContext) -> float:
@@ -538,6 +575,7 @@ def choose(ctx: InspectionContext, leaf_id: int, mode: str = "auto", *,
             return None
         cache = ctx.reach_caches.setdefault((int(leaf_id), th), ReachCache())
         view = _tool_view(ctx, leaf, c) if priced else None
+        over = _overshot(ctx, leaf, c) if priced else None
         T_plant_world = np.linalg.inv(T)
         toward = lw.centre - pctx.shoulder()
         toward[2] = 0.0
@@ -559,8 +597,8 @@ def choose(ctx: InspectionContext, leaf_id: int, mode: str = "auto", *,
                 try:
                     poses = press_tool_check(pctx, contact_pose(lw, pl, toward), m, lw,
                                              pl.offset, touch)
-                    swept[k] = c.predicted if view is None else c.predicted * (
-                        1.0 - view.hidden_share(T_plant_world @ poses[-1]))
+                    swept[k] = c.predicted if view is None else held_coverage(
+                        c.predicted, view, over, T_plant_world @ poses[-1])
                 except PlanningError as e:
                     errors["ring sweep blocked"] += 1
                     examples.setdefault("ring sweep blocked", str(e)[:200])

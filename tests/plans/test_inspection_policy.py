@@ -245,3 +245,43 @@ def test_the_ring_pose_is_chosen_with_the_tool_in_the_cameras_view(station_cfg, 
     bare_s, seen, pl_s = first_tried()
     assert bare_b > 0.5 and bare_s > 0.5
     assert seen > blind + 0.05, (blind, seen, pl_b, pl_s)
+
+
+
+def test_a_held_ring_pose_is_priced_for_the_leaf_turning_further_than_planned(station_cfg, site):
+    """The leaf turns past β (bench: 0.85-1.78 × β, median 1.12), and turned further it can
+    slide behind the held ring.  The pose's price is the predictor's own cast with the tool
+    there averaged over β and overshoot × β (within 0.03, as ToolView's share is), not the
+    cast at β alone — on a tool pose where the two differ by more than 0.1."""
+    import numpy as np
+
+    from plans.coverage import LeafMotion, predict_coverage, ring_tool_parts
+    from plans.inspection_policy import ToolView, held_coverage
+    from plans.primitives import ToolPlacement, contact_pose
+
+    reg, _ = registration_at_site(station_cfg, site)
+    twin = tiny_twin(0.12, 0.09)
+    lf = leaf_model(twin, 4)
+    th = alignment_angle(reg, lf, toward=True)
+    T_cam = reg.T_cam_plant(th)
+    side = hidden_side(lf, T_cam)
+    beta, over = np.radians(40.0), 1.25
+    at = {b: LeafMotion(lf.hinge, lf.hinge_axis, b) for b in (beta, over * beta)}
+    moved = lf.transformed(at[beta].transform())
+    T_tcp = contact_pose(moved, ToolPlacement("below", 0.018, heading=3 * np.pi / 2),
+                         moved.axis)
+    T_tcp[:3, 3] -= 0.002 * moved.normal
+    tool = ring_tool_parts(T_tcp)
+
+    def cast(b, **kw):
+        return predict_coverage(twin, 4, at[b], T_cam, INTR, side, masks=False, **kw).coverage
+
+    bare, bare_o = cast(beta), cast(over * beta)
+    held, held_o = cast(beta, tool_parts_W=tool), cast(over * beta, tool_parts_W=tool)
+    assert held - held_o > 0.1  # turned further, the leaf goes behind the ring
+    view, view_o = ToolView(twin, 4, at[beta], T_cam, side), ToolView(
+        twin, 4, at[over * beta], T_cam, side)
+    priced = held_coverage(bare, view, (view_o, bare_o), T_tcp)
+    assert priced == pytest.approx(0.5 * (held + min(bare_o, bare) / bare_o * held_o), abs=0.03)
+    assert held_coverage(bare, view, None, T_tcp) == pytest.approx(held, abs=0.03)
+    assert priced < held - 0.05
