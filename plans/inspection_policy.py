@@ -105,9 +105,9 @@ class PolicySettings:
     # twin's hinge and lever are not the true ones, and the ring binds where its tube meets
     # the blade, not at its centre).  A leaf turned past β slides behind the held ring: at
     # 1.33 × β the ring hid 47 % of pepper-1 leaf 5's hidden side where the twin at β said 5 %.
-    # Each ring pose is priced with the tool at the turn β and at ``overshoot`` × β (the mean
-    # of the two coverages with the tool held there, the second at most the first); 1: priced
-    # at β only
+    # Each ring pose is priced with the tool at the turn β and at ``overshoot`` × β: the mean
+    # of the two coverages with the tool held there, the one at overshoot × β counted at most
+    # as high as at β (held_coverage); 1: priced at β only
     overshoot: float = 1.25
 
 

@@ -175,13 +175,14 @@ def _polyline_length(P: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(P, axis=0), axis=1).sum())
 
 
-def _rosette_petiole(main: np.ndarray, stem) -> bool:
-    """Whether side stem ``stem`` leaves the main stem (polyline ``main``, base first) lower
-    along it than its own length: a long petiole from the crown, not a short one up a stem."""
+def _rosette_petiole(main: np.ndarray, along: np.ndarray, stem) -> bool:
+    """Whether side stem ``stem`` leaves the main stem (polyline ``main``, base first; ``along``
+    its arc length at each point) lower along it than its own length: a long petiole from the
+    crown, not a short one up a stem."""
     P = np.asarray(stem.polyline.points, float)
-    s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(main, axis=0), axis=1))]
+    length = _polyline_length(P)
     k = int(np.argmin(np.linalg.norm(main - P[0], axis=1)))
-    return _polyline_length(P) >= ROSETTE_PETIOLE and s[k] < _polyline_length(P)
+    return length >= ROSETTE_PETIOLE and along[k] < length
 
 
 def rosette_crown(twin) -> np.ndarray | None:
@@ -193,7 +194,7 @@ def rosette_crown(twin) -> np.ndarray | None:
     the bundle (or the longest petiole) for a main stem, so a petiole's start on it is 1-9 cm
     above where the leaf turns (twins from sampled clouds, pp-philodendron, alocasia, anthurium,
     leaves > 5 cm: mean 4.8 / 9.2 / 7.5 cm from the true attachment; the main stem's base
-    2.8 / 1.7 / 2.4; the blade base, the next hypothesis before, 13-25 cm).  It is not first:
+    2.8 / 1.7 / 2.4; the blade base, which a retry moved on to before, 13-25 cm).  It is not first:
     planned about the crown the same nine bench leaves gave one contact stop and two more
     skips (the wider arcs sweep into the neighbours' petioles).  On the stemmed presets
     (peppers, croton, chroma-belize) petioles are 1-3 cm long and start higher up their stem
@@ -204,9 +205,10 @@ def rosette_crown(twin) -> np.ndarray | None:
         return None
     main = mains[0]
     M = np.asarray(main.polyline.points, float)
+    along = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(M, axis=0), axis=1))]
     side = [c for c in twin.components if c.cls == "side_stem" and c.parent == main.id
             and c.polyline is not None and len(c.polyline.points) >= 2]
-    if len(side) >= 2 and 2 * sum(_rosette_petiole(M, c) for c in side) > len(side):
+    if len(side) >= 2 and 2 * sum(_rosette_petiole(M, along, c) for c in side) > len(side):
         return M[0].copy()
     return None
 
