@@ -171,17 +171,12 @@ def leaf_model(twin, leaf_id: int) -> LeafModel:
                      tuple(hinges))
 
 
-def _polyline_length(P: np.ndarray) -> float:
-    return float(np.linalg.norm(np.diff(P, axis=0), axis=1).sum())
-
-
 def _rosette_petiole(main: np.ndarray, along: np.ndarray, stem) -> bool:
     """Whether side stem ``stem`` leaves the main stem (polyline ``main``, base first; ``along``
     its arc length at each point) lower along it than its own length: a long petiole from the
     crown, not a short one up a stem."""
-    P = np.asarray(stem.polyline.points, float)
-    length = _polyline_length(P)
-    k = int(np.argmin(np.linalg.norm(main - P[0], axis=1)))
+    length = stem.polyline.length()
+    k = int(np.argmin(np.linalg.norm(main - np.asarray(stem.polyline.points[0], float), axis=1)))
     return length >= ROSETTE_PETIOLE and along[k] < length
 
 
