@@ -74,7 +74,9 @@ class PolicySettings:
     # may touch the target blade (and its petiole).  10 mm everywhere left most leaves of a
     # rosette without a plan.
     near_clearance: float = 0.005
-    time_budget_s: float = 60.0  # CPU seconds of planning per leaf, all candidates
+    time_budget_s: float = 60.0  # CPU seconds of planning per leaf, all candidates: a cap
+    #   on a slow machine (no leaf of the eight-preset bench reached it), the counts below
+    #   are what bound a choice
     candidates_planned: int = 10  # at most this many (θ, β, φ) candidates planned per choice
     min_predicted: float = 0.05  # below this prediction a candidate is not tried (a leaf
     #                               whose best is below it is skipped)
@@ -275,8 +277,12 @@ class InspectionContext:
     q_park: np.ndarray
     seed: int = 0
     settings: PolicySettings = field(default_factory=PolicySettings)
+    # counted budgets, so a choice does not depend on the machine's load: on the bench
+    # (pp-philodendron + anthurium × 3 leaves, 8 transits through OMPL) a solve took 27
+    # iterations at the median and 371 at most (1.8 s: one step from the old 2 s wall-clock
+    # limit), and the 50 ms of random shortcuts were 2–13 tries
     planner_settings: PlannerSettings = field(default_factory=lambda: PlannerSettings(
-        time_limit=2.0))
+        time_limit=20.0, max_iterations=600, shortcut_tries=10))
     predict: object | None = None
     motion: object | None = None
     measure: object | None = None  # default plans.coverage_image.measure_coverage

@@ -54,9 +54,21 @@ def seed_ompl(seed: int) -> None:
 @dataclass
 class PlannerSettings:
     planner: str = "RRTConnect"
-    time_limit: float = 10.0  # s (wall clock) for the planner's solve
+    time_limit: float = 10.0  # s (wall clock) for the planner's solve: a safety cap
+    # The solve's budget in planner iterations (None: the time limit alone).  A wall-clock
+    # budget makes the answer depend on the machine's load — a transit that plans in 1.5 s on
+    # an idle machine fails at 2 s on a busy one, and every choice after it differs — so
+    # benches and recipes count iterations; the time limit stays as the cap on a slow machine
+    max_iterations: int | None = None
     step: float = 0.005  # m, most any robot point moves between checked states
     simplify_time: float = 0.05  # s of random shortcuts after the greedy pass
+    shortcut_tries: int | None = None  # instead: this many random shortcuts tried (counted,
+    #                                     for the same reason as max_iterations)
+    # OMPL's samplers' seed (process-wide: the first planner made sets it; None: OMPL's own
+    # random seed).  Unseeded, two runs of the same bench planned different transits: on
+    # pp-philodendron + anthurium a solve took 16 iterations at the median in one and 23.5
+    # in the other, and which solves fail could differ
+    seed: int | None = 0
     range: float | None = 0.5  # rad, the planners' extension step (None: OMPL's default)
 
     def __post_init__(self):
@@ -65,6 +77,11 @@ class PlannerSettings:
                              f"{', '.join(PLANNERS)}")
         if not (self.step > 0 and self.time_limit > 0):
             raise ModelError("planner step and time limit must be positive")
+        for name in ("max_iterations", "shortcut_tries"):
+            v = getattr(self, name)
+            if v is not None and not (isinstance(v, int) and v > 0):
+                raise ModelError(f"planner {name} must be a positive integer or None, "
+                                 f"got {v!r}")
 
 
 @dataclass
@@ -100,6 +117,8 @@ class JointPlanner:
         self.scene = world
         self.settings = settings or PlannerSettings()
         self.robot = world.robot
+        if self.settings.seed is not None:
+            seed_ompl(self.settings.seed)
 
     def check_start(self, q_start, allowed: frozenset = frozenset()) -> None:
         q = np.asarray(q_start, float)
@@ -161,10 +180,12 @@ class JointPlanner:
             planner.setRange(float(s.range))
         ss.setPlanner(planner)
         t0 = time.perf_counter()
-        status = ss.solve(float(s.time_limit))
+        status = ss.solve(self._termination(t0))
         self.last_solve_s = time.perf_counter() - t0
         if not ss.haveExactSolutionPath():
-            raise NoPathError(f"{s.planner}: no collision-free path within {s.time_limit} s "
+            within = (f"{s.max_iterations} iterations" if s.max_iterations is not None
+                      and self.last_iterations > s.max_iterations else f"{s.time_limit} s")
+            raise NoPathError(f"{s.planner}: no collision-free path within {within} "
                               f"({status})")
         p = ss.getSolutionPath()
         out = np.array([[p.getState(i)[j] for j in range(7)] for i in range(p.getStateCount())])
@@ -173,6 +194,21 @@ class JointPlanner:
         out = self.shortcut(out, allowed)
         self.last_simplify_s = time.perf_counter() - t0
         return out
+
+    def _termination(self, t0: float):
+        """The solve's stop: ``max_iterations`` planner iterations (OMPL asks the condition
+        once per iteration) or ``time_limit`` wall seconds, whichever comes first."""
+        s = self.settings
+        self.last_iterations = 0
+        if s.max_iterations is None:
+            return ob.timedPlannerTerminationCondition(float(s.time_limit))
+        t_end = t0 + float(s.time_limit)
+
+        def done() -> bool:
+            self.last_iterations += 1
+            return self.last_iterations > s.max_iterations or time.perf_counter() > t_end
+
+        return ob.PlannerTerminationCondition(done)
 
     def shortcut(self, path: np.ndarray, allowed: frozenset) -> np.ndarray:
         """Path simplification: greedy string-pulling (from each kept waypoint, jump to the
@@ -192,9 +228,14 @@ class JointPlanner:
                     i = j
                     break
         P = np.array(out)
+        self.last_shortcut_tries = 0
         rng = np.random.default_rng(len(P))
         t_end = time.perf_counter() + s.simplify_time
-        while len(P) > 2 and time.perf_counter() < t_end:
+        tries = 0
+        while len(P) > 2 and (tries < s.shortcut_tries if s.shortcut_tries is not None
+                              else time.perf_counter() < t_end):
+            tries += 1
+            self.last_shortcut_tries = tries
             a, b = sorted(rng.choice(len(P) - 1, size=2, replace=False))
             if b - a < 1:
                 continue

@@ -90,3 +90,47 @@ def test_other_planners_are_selectable_and_unknown_ones_refused(robot, site, hom
         home, q_goal)
     assert path.planner == "BKPIECE1"
     assert path_collisions(world, path.waypoints, 0.005) == []
+
+
+def _blocked_detour(robot, site, home):
+    """A goal whose straight joint motion sweeps the forearm through a box (sampling needed)."""
+    q_goal = home.copy()
+    q_goal[0] -= 0.8
+    mid = robot.fk((home + q_goal) / 2)[:3, 3]
+    world = CollisionWorld(robot, site.obstacles + [box_obstacle("block", mid, [0.06] * 3)],
+                           clearance=0.01)
+    return world, q_goal
+
+
+def test_a_solve_stops_at_its_iteration_budget_and_says_so(robot, site, home, monkeypatch):
+    """No motion is valid (the checker says so), so only the budget can end the solve."""
+    import plans.planner as planner_module
+    from plans.errors import ModelError, NoPathError
+
+    world, q_goal = _blocked_detour(robot, site, home)
+    monkeypatch.setattr(planner_module, "motion_valid", lambda *a, **k: False)
+    planner = JointPlanner(world, PlannerSettings(time_limit=30.0, max_iterations=25))
+    with pytest.raises(NoPathError, match="within 25 iterations"):
+        planner.plan(home, q_goal)
+    assert planner.last_iterations == 26  # OMPL asked once more and was told to stop
+    assert planner.last_solve_s < 30.0
+    for bad in (0, -3, 2.5):
+        with pytest.raises(ModelError, match="max_iterations must be a positive integer"):
+            PlannerSettings(max_iterations=bad)
+
+
+def test_counted_shortcuts_do_not_depend_on_the_clock(robot, site, home, monkeypatch):
+    """A loaded machine is a slow clock: 50 ms pass between two looks at it.  Timed, the
+    shortcut pass then tries nothing; counted, it tries the same number as on an idle one."""
+    import plans.planner as planner_module
+
+    world, q_goal = _blocked_detour(robot, site, home)
+    path = JointPlanner(world, PlannerSettings(time_limit=10.0)).plan(home, q_goal)
+    detour = path.waypoints  # ≥ 3 waypoints whatever the shortcuts do: the line is blocked
+    clock = iter(np.arange(0.0, 1e6, 0.05))
+    monkeypatch.setattr(planner_module.time, "perf_counter", lambda: float(next(clock)))
+    timed = JointPlanner(world, PlannerSettings(simplify_time=0.05))
+    timed.shortcut(detour, frozenset())
+    counted = JointPlanner(world, PlannerSettings(simplify_time=0.05, shortcut_tries=7))
+    counted.shortcut(detour, frozenset())
+    assert timed.last_shortcut_tries <= 1 and counted.last_shortcut_tries == 7
