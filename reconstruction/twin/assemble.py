@@ -293,7 +293,8 @@ def _finish(p_W, comps, detector, measure, stems_found, notes,
         if k in leaf_keys:
             try:
                 m = measure_leaf(pts, c.get("contact"))
-                if c.get("geo") is not None and attach.tip_nearer_root(m, *c["geo"]):
+                if (c.get("geo") is not None and attach.tip_nearer_root(m, *c["geo"])) or \
+                        attach.tip_nearer_axis(m):
                     m = measure_leaf(pts, m.tip)  # the blade hangs the other way
             except ValueError as e:
                 notes.append(f"segment {k} left out: {e}")

@@ -15,6 +15,7 @@ PETIOLE_END = 0.008  # m: a tube tip this close to a blade is its petiole's end
 ONE_LEAF_SOLIDITY = 0.75  # below: not one blade (lobed single blades here are ≥ 0.83)
 MIN_PETIOLE_FORK = 0.01  # m: tubes that join nearer their tips than this are one petiole
 MIN_TUBE_NODES = 10  # a tube structure this many level-set nodes long (5 cm) or more
+AXIS_FLIP = 0.03  # m: a measured tip this much nearer the plant's axis than the base: flipped
 STEM_SURFACE = 0.003  # m: blade patches this close to a stem's surface are stem
 
 
@@ -86,6 +87,15 @@ def tip_nearer_root(m, centres: np.ndarray, geo: np.ndarray) -> bool:
     tree = cKDTree(centres)
     gb, gt = geo[tree.query(m.base)[1]], geo[tree.query(m.tip)[1]]
     return bool(np.isfinite(gb) and np.isfinite(gt) and gt + 0.01 < gb)
+
+
+def tip_nearer_axis(m) -> bool:
+    """Whether the measured tip is nearer the plant's axis (W's z axis) than the base by more
+    than AXIS_FLIP: a blade grows out from its stem, so its base was picked at the wrong end
+    (a tube end under a drooping tip taken for its petiole's, or a base hint in the blade's
+    middle that left the choice of end to chance).  On the presets' true leaves (eight
+    presets, two seeds) every tip is farther out than its base, by ≥ 5 mm."""
+    return float(np.hypot(*m.tip[:2])) + AXIS_FLIP < float(np.hypot(*m.base[:2]))
 
 
 def petiole_end(blade: np.ndarray, sk, tips: list[int],

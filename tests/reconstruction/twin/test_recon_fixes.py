@@ -125,3 +125,20 @@ def test_two_blades_stacked_closer_than_the_widened_ball_stay_sheets():
     on_blade = np.abs(vc.centres[:, 0]) < 0.025
     assert vc.sheet[on_blade].mean() > 0.95
     assert vc.sheet[~on_blade].mean() < 0.15  # the stems stay tubes
+
+
+def test_a_base_picked_at_the_outer_end_is_flipped_to_the_end_nearer_the_axis():
+    # a blade growing out from the plant's axis along +x, 4 to 12 cm out; a tube end under its
+    # drooping tip was taken for its petiole's end
+    from reconstruction.twin import attach
+
+    L, W = 0.08, 0.03
+    p = _blade(L, W) + [0.04, 0.0, 0.2]
+    m = measure_leaf(p, np.array([0.121, 0.0, 0.2]))
+    assert m.base[0] > 0.11 and attach.tip_nearer_axis(m)
+    flipped = measure_leaf(p, m.tip)  # what assemble does then
+    assert flipped.base[0] < 0.05 and not attach.tip_nearer_axis(flipped)
+    assert abs(flipped.length - L) < 0.004
+    # across the radial direction both ends are about as far out: the hint decides
+    side = measure_leaf(_blade(L, W) + [-0.04, 0.10, 0.2], np.array([0.041, 0.10, 0.2]))
+    assert side.base[0] > 0.03 and not attach.tip_nearer_axis(side)
