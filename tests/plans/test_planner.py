@@ -13,13 +13,18 @@ from plans.motion_check import max_tool_spacing, motion_valid, path_collisions
 from plans.planner import JointPlanner, PlannerSettings
 
 
-def test_planner_goes_around_an_obstacle_on_the_straight_line(robot, site, home):
+def _blocked_detour(robot, site, home):
+    """A goal whose straight joint motion sweeps the forearm through a box (sampling needed)."""
     q_goal = home.copy()
     q_goal[0] -= 0.8
-    # a box where the straight joint motion would sweep the forearm through
     mid = robot.fk((home + q_goal) / 2)[:3, 3]
     world = CollisionWorld(robot, site.obstacles + [box_obstacle("block", mid, [0.06] * 3)],
                            clearance=0.01)
+    return world, q_goal
+
+
+def test_planner_goes_around_an_obstacle_on_the_straight_line(robot, site, home):
+    world, q_goal = _blocked_detour(robot, site, home)
     assert world.is_valid(home) and world.is_valid(q_goal)
     assert not motion_valid(world, home, q_goal, 0.005)
     path = JointPlanner(world, PlannerSettings(time_limit=5.0)).plan(home, q_goal)
@@ -81,25 +86,11 @@ def test_other_planners_are_selectable_and_unknown_ones_refused(robot, site, hom
 
     with pytest.raises(ModelError, match="unknown planner 'Dijkstra'"):
         PlannerSettings(planner="Dijkstra")
-    q_goal = home.copy()
-    q_goal[0] -= 0.8
-    mid = robot.fk((home + q_goal) / 2)[:3, 3]
-    world = CollisionWorld(robot, site.obstacles + [box_obstacle("block", mid, [0.06] * 3)],
-                           clearance=0.01)
+    world, q_goal = _blocked_detour(robot, site, home)
     path = JointPlanner(world, PlannerSettings(planner="BKPIECE1", time_limit=10.0)).plan(
         home, q_goal)
     assert path.planner == "BKPIECE1"
     assert path_collisions(world, path.waypoints, 0.005) == []
-
-
-def _blocked_detour(robot, site, home):
-    """A goal whose straight joint motion sweeps the forearm through a box (sampling needed)."""
-    q_goal = home.copy()
-    q_goal[0] -= 0.8
-    mid = robot.fk((home + q_goal) / 2)[:3, 3]
-    world = CollisionWorld(robot, site.obstacles + [box_obstacle("block", mid, [0.06] * 3)],
-                           clearance=0.01)
-    return world, q_goal
 
 
 def test_a_solve_stops_at_its_iteration_budget_and_says_so(robot, site, home, monkeypatch):
