@@ -75,8 +75,8 @@ class PolicySettings:
     # rosette without a plan.
     near_clearance: float = 0.005
     time_budget_s: float = 60.0  # CPU seconds of planning per leaf, all candidates: a cap
-    #   on a slow machine (no leaf of the eight-preset bench reached it), the counts below
-    #   are what bound a choice
+    #   for a slow machine (the longest of 14 choices on pp-philodendron + anthurium × 3
+    #   leaves took 34 CPU s); the counts below are what bound a choice
     candidates_planned: int = 10  # at most this many (θ, β, φ) candidates planned per choice
     min_predicted: float = 0.05  # below this prediction a candidate is not tried (a leaf
     #                               whose best is below it is skipped)

@@ -228,14 +228,12 @@ class JointPlanner:
                     i = j
                     break
         P = np.array(out)
-        self.last_shortcut_tries = 0
         rng = np.random.default_rng(len(P))
         t_end = time.perf_counter() + s.simplify_time
         tries = 0
         while len(P) > 2 and (tries < s.shortcut_tries if s.shortcut_tries is not None
                               else time.perf_counter() < t_end):
             tries += 1
-            self.last_shortcut_tries = tries
             a, b = sorted(rng.choice(len(P) - 1, size=2, replace=False))
             if b - a < 1:
                 continue
@@ -247,6 +245,7 @@ class JointPlanner:
             if np.linalg.norm(qb - qa) < old - 1e-6 and motion_valid(self.scene, qa, qb, s.step,
                                                                       allowed):
                 P = np.vstack([P[:a + 1], qa, qb, P[b + 1:]])
+        self.last_shortcut_tries = tries
         return P
 
     def plan_to_pose(self, q_start, T_world_tcp, ik: IKSolver, allowed: frozenset = frozenset(),
