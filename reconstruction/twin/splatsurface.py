@@ -181,13 +181,44 @@ def render_surface(model, viewmat: np.ndarray, K: np.ndarray, width: int, height
         c = col[gid].double().numpy()
         for k in range(3):
             rgb[:, k] = np.bincount(pix_np, w * c[:, k], minlength=n_pix)
-        # median depth: the first pair (in depth order) after which transmittance is ≤ ½
+        # median depth: the first pair (in depth order) after which transmittance is ≤ ½,
+        # taken where the pixel's ray meets that Gaussian, not at its centre's depth
         crossing = (t_after <= 0.5) & (t_before > 0.5)
-        ci = torch.nonzero(crossing).squeeze(1).numpy()
-        depth[pix_np[ci]] = pr.depths[gid[ci]].numpy()
+        ci = torch.nonzero(crossing).squeeze(1)
+        g = pr.ids[gid[ci]]
+        depth[pix_np[ci.numpy()]] = ray_depths(model.means[g], model.quats[g], model.scales[g],
+                                               vm, Kt, pix[ci], width).numpy()
         rgb = rgb / np.maximum(acc, 1e-9)[:, None]
         return (rgb.reshape(height, width, 3), acc.reshape(height, width),
                 depth.reshape(height, width))
+
+
+def ray_depths(means, quats, scales, viewmat, K, pix, width: int):
+    """Camera z of the densest point of each Gaussian along its pixel's ray.
+
+    Why: a Gaussian's centre depth, given to every pixel it covers, makes a fronto-parallel
+    disc; a flat Gaussian seen at a slant then puts the surface millimetres off the blade
+    (pepper-1's reconstruction: a second layer 3–4 mm under leaf 108, where no centre lies,
+    enough to make the blade look thick and become tube).  Along the ray ``t·d`` (``d`` with
+    unit z) the density peaks at ``t = dᵀΣ⁻¹μ / dᵀΣ⁻¹d`` (camera frame): on a flat Gaussian,
+    where the ray crosses its plane."""
+    import torch
+
+    from reconstruction.splats.project import quat_to_rotmat
+
+    R = viewmat[:3, :3] @ quat_to_rotmat(quats)  # the Gaussians' axes in the camera frame
+    mu = means @ viewmat[:3, :3].T + viewmat[:3, 3]
+    inv_s2 = 1.0 / scales.clamp_min(1e-9) ** 2
+    u = (pix % width).float()
+    v = torch.div(pix, width, rounding_mode="floor").float()
+    d = torch.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], torch.ones_like(u)], -1)
+    dl = torch.einsum("nji,nj->ni", R, d)  # the ray and the mean in each Gaussian's axes
+    ml = torch.einsum("nji,nj->ni", R, mu)
+    num = (dl * ml * inv_s2).sum(-1)
+    den = (dl * dl * inv_s2).sum(-1)
+    t = num / den.clamp_min(1e-30)
+    # a ray that misses the Gaussian's plane in front of the camera keeps the centre depth
+    return torch.where(t > 1e-6, t, mu[:, 2]).double()
 
 
 def _backproject(depth: np.ndarray, K: np.ndarray, viewmat: np.ndarray) -> np.ndarray:

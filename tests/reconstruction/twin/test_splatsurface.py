@@ -77,6 +77,36 @@ def test_median_depth_is_the_front_surface(tmp_path):
     assert np.allclose(rgb[50, 50], [0.2, 0.6, 0.2], atol=0.05)
 
 
+def test_a_flat_gaussian_seen_at_a_slant_puts_its_surface_on_its_plane():
+    """One 2 cm disc, 0.1 mm thin, tilted 60° from the view: every surface pixel lies on the
+    disc's plane (its centre's depth would put the rim ±8 mm off it)."""
+    from reconstruction.splats.model import Splats
+
+    tilt = np.deg2rad(60.0)  # the disc's normal, 60° from the camera's axis (world −y)
+    normal = np.array([0.0, -np.cos(tilt), np.sin(tilt)])
+    # the quaternion turning the disc's thin axis (z) onto the normal
+    ang = np.arccos(normal[2])
+    axis = np.cross([0.0, 0.0, 1.0], normal)
+    axis /= np.linalg.norm(axis)
+    q = np.concatenate([[np.cos(ang / 2)], np.sin(ang / 2) * axis])
+    centre = np.array([0.0, 0.0, 0.1])
+    model = Splats(means=torch.tensor(centre[None], dtype=torch.float32),
+                   quats=torch.tensor(q[None], dtype=torch.float32),
+                   log_scales=torch.log(torch.tensor([[0.01, 0.01, 0.0001]])),
+                   logit_opacities=torch.tensor([6.0]), sh0=torch.full((1, 1, 3), 0.5),
+                   shN=torch.zeros((1, 0, 3)))
+    eye = np.array([0.0, -0.3, 0.1])
+    vm = splatsurface._look_at(eye, centre, np.array([0.0, 0.0, 1.0]))
+    K = np.array([[400.0, 0, 49.5], [0, 400.0, 49.5], [0, 0, 1]])
+    _, acc, depth = render_surface(model, vm, K, 100, 100)
+    m = (acc > 0.5) & np.isfinite(depth)
+    assert m.sum() > 200
+    pts = splatsurface._backproject(np.where(m, depth, 0.0), K, vm).reshape(100, 100, 3)[m]
+    off = (pts - centre) @ normal
+    assert np.abs(off).max() < 2e-4
+    assert np.ptp(depth[m]) > 0.01  # the disc spans depths: the test sees a slant
+
+
 def test_surface_lies_on_the_shell_and_hidden_gaussians_get_no_label(shell):
     _, pts, n_shell, s, _ = shell
     r = np.linalg.norm(s.points - [0.0, 0.0, 0.1], axis=1)
