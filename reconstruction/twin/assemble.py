@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import dijkstra
+from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import cKDTree
 
 from reconstruction.twin import (
@@ -151,8 +151,13 @@ def _plant_parts(p_W, colors, plant_idx, add, extend, comps, frame) -> tuple[boo
     tube_ids = np.nonzero(tube & (sk.voxel_node >= 0))[0]
     stems = len(tube_ids) >= MIN_STEM_VOXELS
     if stems:
-        c = vc.centres[tube_ids]
-        root = int(tube_ids[np.argmin(c[:, 2] + 0.5 * np.hypot(c[:, 0], c[:, 1]))])
+        # the root is in the plant's largest connected piece: a speck of tube at the soil,
+        # apart from the plant, left every blade of a reconstructed rosette unreachable
+        _, piece = connected_components(g, directed=False)
+        size = np.bincount(piece)[piece[tube_ids]]
+        cand = tube_ids[size == size.max()]
+        c = vc.centres[cand]
+        root = int(cand[np.argmin(c[:, 2] + 0.5 * np.hypot(c[:, 0], c[:, 1]))])
         order_d = dijkstra(g, directed=False, indices=root)
     else:
         order_d = np.full(nv, np.inf)

@@ -145,3 +145,26 @@ def test_turntable_markers_beside_the_pot_are_not_plant():
     assert (tw.labels[len(s.points):] == -1).all()
     ev = evaluate(p, np.r_[s.truth, np.full(len(pts) - len(s.points), -1)], tw)
     assert ev["detected"] >= 8 and ev["false_detections"] <= 1
+
+
+def test_a_tube_speck_apart_from_the_plant_is_not_the_stems_root():
+    """The root of the plant graph is its lowest tube near the axis *in the plant's own
+    piece*: a reconstruction's speck of tube lower down, touching nothing (pp-philodendron,
+    alocasia), made every blade unreachable from it, so no petiole end could be told from
+    a tube end at the back of a lobe, and became the main stem itself."""
+    from reconstruction.twin.assemble import build_twin
+    from reconstruction.twin.loading import Cloud
+
+    p = build_plant("croton")
+    s = sample_cloud(p, density=2e5, seed=4)
+    rng = np.random.default_rng(4)
+    t, h = rng.uniform(0, 2 * np.pi, 600), rng.uniform(0.03, 0.05, 600)
+    speck = np.c_[0.075 + 0.002 * np.cos(t), 0.002 * np.sin(t), h]  # 2 cm of 2 mm tube
+    pts = np.concatenate([s.points, speck])
+    tw = build_twin(Cloud(pts, None, np.ones(len(pts), bool), "points", np.eye(3)))
+    main = [c for c in tw.components if c.cls == "main_stem"]
+    assert len(main) == 1
+    assert np.hypot(*main[0].points[:, :2].T).max() < 0.03  # the real stem, on the axis
+    assert main[0].points[:, 2].min() > 0.08  # at the soil, not the speck's 3–5 cm
+    ev = evaluate(p, np.r_[s.truth, np.full(len(speck), -1)], tw)
+    assert ev["detected"] >= 8
