@@ -27,6 +27,15 @@ NEAR_STEM = 0.035
 # presets' small leaves (1–2.5 cm) stand ≥ 5.5 mm off it in sampled clouds
 JUNCTION_EXTENT = 0.03  # m
 JUNCTION_OFFSET = 0.0045  # m
+# a pot or its soil the frame did not find (a dark pot's smeared wall stops the ring fits, so
+# the fitted pot ends low or is missing): a sheet round at least WALL_COVER of the plant's
+# axis (10° sectors) at a nearly constant radius (IQR < WALL_IQR) of a pot's size is a wall
+# (pp-philodendron's and chroma-belize's reconstructions: 0.36–0.58 round, IQR 6–10 mm); one
+# that surrounds the axis (SURROUND), flat and level, is the soil (1.00).  Leaves on the eight
+# presets' sampled and reconstructed clouds: at most 0.75 round (a top leaf over the apex, IQR
+# 34 mm); of those 2 cm or more out with an IQR under 15 mm, at most 0.19 round
+WALL_COVER, WALL_IQR, WALL_MIN_R = 0.3, 0.01, 0.02
+SURROUND, LEVEL = 0.9, 0.9
 
 
 @dataclass
@@ -67,5 +76,23 @@ def leaf_score(seg: Segment, have_stems: bool, spread: float = 0.0) -> float:
         return 0.0
     if not seg.attached and seg.stem_distance > NEAR_STEM:
         return 0.0
+    if pot_or_soil(seg.points):
+        return 0.0
     s = 1.0 - thickness / MAX_GLOBAL_THICKNESS
     return float(np.clip(0.5 + 0.5 * s, 0.0, 1.0) * min(1.0, len(seg.points) / 50.0) ** 0.25)
+
+
+def pot_or_soil(points: np.ndarray) -> bool:
+    """Whether a sheet wraps round the plant's axis (W's z) like a pot wall or surrounds it,
+    level, like the soil (see WALL_COVER, SURROUND)."""
+    ang = np.arctan2(points[:, 1], points[:, 0])
+    cover = len(np.unique(np.floor((ang + np.pi) / (np.pi / 18)).astype(int))) / 36.0
+    r = np.hypot(points[:, 0], points[:, 1])
+    q1, med, q3 = np.percentile(r, [25, 50, 75])
+    if cover >= WALL_COVER and med >= WALL_MIN_R and q3 - q1 < WALL_IQR:
+        return True
+    if cover >= SURROUND:
+        p = points - points.mean(0)
+        normal = np.linalg.svd(p, full_matrices=False)[2][2]
+        return bool(abs(normal[2]) >= LEVEL)
+    return False

@@ -142,3 +142,23 @@ def test_a_base_picked_at_the_outer_end_is_flipped_to_the_end_nearer_the_axis():
     # across the radial direction both ends are about as far out: the hint decides
     side = measure_leaf(_blade(L, W) + [-0.04, 0.10, 0.2], np.array([0.041, 0.10, 0.2]))
     assert side.base[0] > 0.03 and not attach.tip_nearer_axis(side)
+
+
+def test_a_pot_wall_or_soil_the_frame_missed_is_not_a_leaf():
+    # a dark pot's smeared wall can stop the ring fits low: what is left of the wall wraps
+    # round the axis at one radius, the soil surrounds it; a blade beside the pot does neither
+    from reconstruction.twin.detect import pot_or_soil
+
+    rng = np.random.default_rng(0)
+    a, z = rng.uniform(0, 2 * np.pi / 3, 3000), rng.uniform(0.06, 0.11, 3000)
+    r = 0.058 + rng.normal(0, 0.003, 3000)
+    wall = np.c_[r * np.cos(a), r * np.sin(a), z]  # a third of the way round, ±3 mm
+    d = rng.uniform(-1, 1, (6000, 2))
+    d = d[(d ** 2).sum(1) <= 1] * 0.055
+    soil = np.c_[d, 0.095 + rng.normal(0, 0.001, len(d))]
+    blade = _blade(0.08, 0.04) + [0.03, -0.02, 0.12]  # lying out from near the axis
+    upright = np.c_[0.06 + rng.normal(0, 3e-4, 3000), rng.uniform(-0.02, 0.02, (3000, 2))]
+    assert pot_or_soil(wall)
+    assert pot_or_soil(soil)
+    assert not pot_or_soil(blade)
+    assert not pot_or_soil(upright)  # a blade facing the axis is not a wall
