@@ -31,9 +31,10 @@ JUNCTION_OFFSET = 0.0045  # m
 # the fitted pot ends low or is missing): a sheet round at least WALL_COVER of the plant's
 # axis (10° sectors) at a nearly constant radius (IQR < WALL_IQR) of a pot's size is a wall
 # (pp-philodendron's and chroma-belize's reconstructions: 0.36–0.58 round, IQR 6–10 mm); one
-# that surrounds the axis (SURROUND), flat and level, is the soil (1.00).  Leaves on the eight
-# presets' sampled and reconstructed clouds: at most 0.75 round (a top leaf over the apex, IQR
-# 34 mm); of those 2 cm or more out with an IQR under 15 mm, at most 0.19 round
+# that surrounds the axis (SURROUND) out to a pot's radius, level, is the soil (1.00, median
+# radius 3.3–3.7 cm).  Leaves on the eight presets' sampled and reconstructed clouds: at most
+# 0.75 round (a top leaf over the apex, IQR 34 mm); of those 2 cm or more out with an IQR
+# under 15 mm, at most 0.19 round
 WALL_COVER, WALL_IQR, WALL_MIN_R = 0.3, 0.01, 0.02
 SURROUND, LEVEL = 0.9, 0.9
 
@@ -91,7 +92,7 @@ def pot_or_soil(points: np.ndarray) -> bool:
     q1, med, q3 = np.percentile(r, [25, 50, 75])
     if cover >= WALL_COVER and med >= WALL_MIN_R and q3 - q1 < WALL_IQR:
         return True
-    if cover >= SURROUND:
+    if cover >= SURROUND and med >= WALL_MIN_R:  # a small blade may lie over the apex
         p = points - points.mean(0)
         normal = np.linalg.svd(p, full_matrices=False)[2][2]
         return bool(abs(normal[2]) >= LEVEL)

@@ -162,3 +162,4 @@ def test_a_pot_wall_or_soil_the_frame_missed_is_not_a_leaf():
     assert pot_or_soil(soil)
     assert not pot_or_soil(blade)
     assert not pot_or_soil(upright)  # a blade facing the axis is not a wall
+    assert not pot_or_soil(_blade(0.06, 0.03) - [0.03, 0.0, -0.2])  # level, over the apex
