@@ -4,8 +4,9 @@ A trained splat model keeps opaque Gaussians inside the pot and behind blades (n
 photometric loss pushes them out) and spreads its centres a few millimetres around the true
 surface, unevenly dense.  What the model *shows* is the surface: so we render it from virtual
 cameras around the plant, take each pixel's median depth (where the transmittance falls
-below ½, robust to faint floaters behind and in front) where the accumulated alpha exceeds
-½, back-project those pixels and thin them on a voxel grid to an even density like a scan.
+below ½, robust to faint floaters behind and in front; the depth at which the ray meets that
+Gaussian, see :func:`ray_depths`) where the accumulated alpha exceeds ½, back-project those
+pixels and thin them on a voxel grid to an even density like a scan.
 Gaussians hidden inside the pot or a stem are never the first surface a ray meets, so they
 drop out.  The cameras come from the model alone (its opaque centres' extent), so this works
 on any ``splats.ply``; they sit on rings of elevations like the scan's eyes (a few degrees
