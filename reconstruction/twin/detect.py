@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from reconstruction.twin.frame import angular_coverage
+
 PAPER_MIN_POINTS = 100
 MIN_POINTS = 15
 MIN_EXTENT, MAX_EXTENT = 0.005, 0.6  # m, leaf sizes we accept
@@ -86,8 +88,7 @@ def leaf_score(seg: Segment, have_stems: bool, spread: float = 0.0) -> float:
 def pot_or_soil(points: np.ndarray) -> bool:
     """Whether a sheet wraps round the plant's axis (W's z) like a pot wall or surrounds it,
     level, like the soil (see WALL_COVER, SURROUND)."""
-    ang = np.arctan2(points[:, 1], points[:, 0])
-    cover = len(np.unique(np.floor((ang + np.pi) / (np.pi / 18)).astype(int))) / 36.0
+    cover = angular_coverage(points[:, :2], np.zeros(2))
     r = np.hypot(points[:, 0], points[:, 1])
     q1, med, q3 = np.percentile(r, [25, 50, 75])
     if cover >= WALL_COVER and med >= WALL_MIN_R and q3 - q1 < WALL_IQR:

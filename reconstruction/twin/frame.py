@@ -52,7 +52,8 @@ def fit_circle(xy: np.ndarray) -> tuple[np.ndarray, float, float]:
     return c, abs(r), float(np.sqrt(np.mean(res**2)))
 
 
-def _coverage(xy: np.ndarray, c: np.ndarray) -> float:
+def angular_coverage(xy: np.ndarray, c: np.ndarray) -> float:
+    """Share of the 36 10° sectors about ``c`` that hold a point of ``xy``."""
     ang = np.arctan2(xy[:, 1] - c[1], xy[:, 0] - c[0])
     return len(np.unique(np.floor((ang + np.pi) / (np.pi / 18)).astype(int))) / 36.0
 
@@ -72,7 +73,7 @@ def _ring(xy, guess_c=None, guess_r=None):
         return None
     d = np.abs(np.linalg.norm(xy - c, axis=1) - r)
     on = xy[d < WALL_TOL]
-    if len(on) < 30 or _coverage(on, c) < RING_COVER:
+    if len(on) < 30 or angular_coverage(on, c) < RING_COVER:
         return None
     c, r, rms = fit_circle(on)
     return c, r
@@ -131,7 +132,7 @@ def _wall_bottom(points, centre, z0, a, b, first_ring) -> float:
     bottom = first_ring
     while bottom - step > -SLICE:
         sel = (zz >= bottom - step) & (zz < bottom)
-        if sel.sum() < 10 or _coverage(p[sel, :2], np.zeros(2)) < 0.5:
+        if sel.sum() < 10 or angular_coverage(p[sel, :2], np.zeros(2)) < 0.5:
             break
         bottom -= step
     if bottom <= 2 * step:  # the wall goes down to the lowest point: that is the bottom
