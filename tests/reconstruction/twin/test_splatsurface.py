@@ -79,7 +79,7 @@ def test_median_depth_is_the_front_surface(tmp_path):
 
 def test_a_flat_gaussian_seen_at_a_slant_puts_its_surface_on_its_plane():
     """One 2 cm disc, 0.1 mm thin, tilted 60° from the view: every surface pixel lies on the
-    disc's plane (its centre's depth would put the rim ±8 mm off it)."""
+    disc's plane (its centre's depth puts them up to 4.9 mm off it)."""
     from reconstruction.splats.model import Splats
 
     tilt = np.deg2rad(60.0)  # the disc's normal, 60° from the camera's axis (world −y)
