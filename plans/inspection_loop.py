@@ -29,6 +29,7 @@ from plans.inspection_policy import (
     Skip,
     choose,
     motion_for,
+    rest_turn_of,
 )
 from plans.plan_file import plan_from_dict, plan_to_dict
 from plans.primitives import ToolPlacement, leaf_model
@@ -94,6 +95,8 @@ class LeafInspection:
         self.done_segments = []
         self.history.append({"attempt": len(self.history) + 1, "params": r.params.to_json(),
                              "predicted_coverage": r.predicted_coverage, "side": r.side,
+                             "predicted_turn_deg": None if r.rest_turn is None else round(
+                                 float(np.degrees(r.rest_turn)), 1),
                              "planning_s": round(time.perf_counter() - t0, 3),
                              "plan_duration_s": round(r.plan.duration, 3), "notes": r.notes})
         return r
@@ -113,9 +116,15 @@ class LeafInspection:
         kw = {}
         if ring_tool_parts is not None:
             kw["tool_parts_W"] = ring_tool_parts(T_plant_tcp)
-        ch.prediction = ctx.predict(ctx.twin, self.leaf_id, motion_for(ctx, leaf, ch.params.beta),
-                                    ctx.T_cam_plant(ch.params.theta), ctx.intrinsics, ch.side,
-                                    **kw)
+        # the leaf resting against the held tool (plans.leaf_rest), else turned by β
+        approach = next((s for s in ch.plan.segments if s.name == "approach"), None)
+        T_start = None if approach is None else np.linalg.inv(
+            ctx.T_world_plant(ch.params.theta)) @ ctx.robot.fk(approach.trajectory.positions[0])
+        turn = rest_turn_of(ctx, leaf, ch.candidate, T_plant_tcp, T_start)
+        ch.rest_turn = turn
+        ch.prediction = ctx.predict(ctx.twin, self.leaf_id, motion_for(
+            ctx, leaf, ch.params.beta if turn is None else turn),
+            ctx.T_cam_plant(ch.params.theta), ctx.intrinsics, ch.side, **kw)
         ch.predicted_coverage = float(ch.prediction.coverage)
 
     def _require(self, *done: str) -> InspectionChoice:

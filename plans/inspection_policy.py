@@ -21,6 +21,7 @@ from plans.collision_world import CollisionWorld
 from plans.errors import PlanningError, PlantModelError
 from plans.geometry import segment_distances
 from plans.kinematics import IKSolver
+from plans.leaf_rest import resting_turn
 from plans.plan_file import Plan
 from plans.planner import JointPlanner, PlannerSettings
 from plans.primitives import (
@@ -36,6 +37,7 @@ from plans.primitives import (
     contact_pose,
     hidden_side,
     leaf_model,
+    offset_pose,
     paper_distance,
     placement_grid,
     placement_set,
@@ -111,6 +113,13 @@ class PolicySettings:
     # of the two coverages with the tool held there, the one at overshoot × β counted at most
     # as high as at β (held_coverage); 1: priced at β only
     overshoot: float = 1.25
+    # … and where the twin tells it, the leaf's turn is where it comes to rest against the
+    # held tool (plans.leaf_rest): each ring pose is priced with the leaf turned to there
+    # (``overshoot`` then only where that is unknown), and a pose that would turn the leaf
+    # past ``max_beta_deg`` is not planned.  ``rest_step_deg``: the turns priced are rounded
+    # to this (each distinct one costs a prediction)
+    rest_turn: bool = True
+    rest_step_deg: float = 2.5
 
 
 @dataclass
@@ -191,6 +200,7 @@ class InspectionChoice:
     notes: list[str] = field(default_factory=list)
     candidate: Candidate | None = None
     prefer: dict = field(default_factory=dict)  # θ → placement that planned (for a retry)
+    rest_turn: float | None = None  # rad: the leaf's turn resting on the held tool (predicted)
 
 
 @dataclass
@@ -307,6 +317,7 @@ class InspectionContext:
         self.ranked: dict = {}  # (leaf id, θ, side [, kind, hinge]) → ranked placements
         self.views: dict = {}  # (leaf id, θ, β, hinge) → ToolView
         self.overshot: dict = {}  # (leaf id, θ, β, hinge) → coverage predicted at the turn
+        self.at_turn: dict = {}  # (leaf id, θ, turn, hinge) → coverage predicted there
         if self.predict is None or self.motion is None:
             try:
                 from plans import coverage
@@ -519,6 +530,31 @@ def held_coverage(predicted: float, view: ToolView, over, T_plant_tcp: np.ndarra
     return 0.5 * (seen + min(predicted_o, predicted) * (1.0 - view_o.hidden_share(T_plant_tcp)))
 
 
+def rest_turn_of(ctx: InspectionContext, leaf: LeafModel, c: Candidate, T_plant_tcp,
+                 T_plant_start) -> float | None:
+    """The leaf's turn (rad) resting against the tool held at ``T_plant_tcp`` (W), the tool
+    having come in through ``T_plant_start``; None when not modelled (settings, a line path)
+    or unknown."""
+    if not ctx.settings.rest_turn or c.path != "arc":
+        return None
+    return resting_turn(leaf, T_plant_tcp, c.kind, T_start=T_plant_start)
+
+
+def held_at_rest(ctx: InspectionContext, leaf: LeafModel, c: Candidate, turn: float,
+                 T_plant_tcp: np.ndarray) -> float:
+    """Coverage with the tool held at ``T_plant_tcp`` (W) and the leaf resting on it, turned by
+    ``turn`` (rounded to ``rest_step_deg``): the prediction there less the tool's share —
+    never credited above the candidate's prediction at β without the tool, the bound the
+    pricing in :func:`choose` relies on."""
+    step = np.radians(ctx.settings.rest_step_deg)
+    a = float(np.round(turn / step) * step)
+    key = (leaf.leaf_id, round(c.theta, 6), round(a, 6), c.hinge)
+    if key not in ctx.at_turn:
+        ctx.at_turn[key] = float(predict(ctx, leaf, c.theta, a, c.side).coverage)
+    seen = ctx.at_turn[key] * (1.0 - _tool_view(ctx, leaf, c, a).hidden_share(T_plant_tcp))
+    return min(seen, c.predicted)
+
+
 def st_min_predicted(ctx: InspectionContext) -> float:
     return float(ctx.settings.min_predicted)
 
@@ -601,10 +637,23 @@ def choose(ctx: InspectionContext, leaf_id: int, mode: str = "auto", *,
             m = manipulation_for(c, lw, pl)
             if k not in swept:
                 try:
-                    poses = press_tool_check(pctx, contact_pose(lw, pl, toward), m, lw,
-                                             pl.offset, touch)
-                    swept[k] = c.predicted if view is None else held_coverage(
-                        c.predicted, view, over, T_plant_world @ poses[-1])
+                    T_c = contact_pose(lw, pl, toward)
+                    poses = press_tool_check(pctx, T_c, m, lw, pl.offset, touch)
+                    T_end = T_plant_world @ poses[-1]
+                    turn = None if view is None else rest_turn_of(
+                        ctx, leaf, c, T_end,
+                        T_plant_world @ offset_pose(T_c, pl.side, pl.standoff))
+                    if turn is not None and abs(turn) > np.radians(st.max_beta_deg):
+                        errors["leaf would turn past the limit"] += 1
+                        examples.setdefault("leaf would turn past the limit",
+                                            f"resting on the tool at {np.degrees(turn):.0f}°")
+                        swept[k] = None
+                    elif view is None:
+                        swept[k] = c.predicted
+                    elif turn is None:
+                        swept[k] = held_coverage(c.predicted, view, over, T_end)
+                    else:
+                        swept[k] = held_at_rest(ctx, leaf, c, turn, T_end)
                 except PlanningError as e:
                     errors["ring sweep blocked"] += 1
                     examples.setdefault("ring sweep blocked", str(e)[:200])
