@@ -531,13 +531,14 @@ def held_coverage(predicted: float, view: ToolView, over, T_plant_tcp: np.ndarra
 
 
 def rest_turn_of(ctx: InspectionContext, leaf: LeafModel, c: Candidate, T_plant_tcp,
-                 T_plant_start) -> float | None:
+                 T_plant_start, max_turn: float | None = None) -> float | None:
     """The leaf's turn (rad) resting against the tool held at ``T_plant_tcp`` (W), the tool
     having come in through ``T_plant_start``; None when not modelled (settings, a line path)
-    or unknown."""
+    or past ``max_turn`` (rad; default: plans.leaf_rest's search)."""
     if not ctx.settings.rest_turn or c.path != "arc":
         return None
-    return resting_turn(leaf, T_plant_tcp, c.kind, T_start=T_plant_start)
+    kw = {} if max_turn is None else {"max_turn": max_turn}
+    return resting_turn(leaf, T_plant_tcp, c.kind, T_start=T_plant_start, **kw)
 
 
 def held_at_rest(ctx: InspectionContext, leaf: LeafModel, c: Candidate, turn: float,
@@ -640,13 +641,15 @@ def choose(ctx: InspectionContext, leaf_id: int, mode: str = "auto", *,
                     T_c = contact_pose(lw, pl, toward)
                     poses = press_tool_check(pctx, T_c, m, lw, pl.offset, touch)
                     T_end = T_plant_world @ poses[-1]
-                    turn = None if view is None else rest_turn_of(
-                        ctx, leaf, c, T_end,
-                        T_plant_world @ offset_pose(T_c, pl.side, pl.standoff))
-                    if turn is not None and abs(turn) > np.radians(st.max_beta_deg):
+                    rests = view is not None and st.rest_turn and c.path == "arc"
+                    turn = rest_turn_of(ctx, leaf, c, T_end,
+                                        T_plant_world @ offset_pose(T_c, pl.side, pl.standoff),
+                                        np.radians(st.max_beta_deg)) if rests else None
+                    if rests and turn is None:  # it would rest on the tool past the limit
                         errors["leaf would turn past the limit"] += 1
                         examples.setdefault("leaf would turn past the limit",
-                                            f"resting on the tool at {np.degrees(turn):.0f}°")
+                                            f"more than {st.max_beta_deg:.0f}° resting on the "
+                                            f"tool at offset {pl.offset:.3f} m")
                         swept[k] = None
                     elif view is None:
                         swept[k] = c.predicted

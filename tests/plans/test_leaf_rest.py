@@ -1,0 +1,72 @@
+import numpy as np
+import pytest
+
+from plans import primitives as P
+from plans.leaf_rest import STEP, resting_turn, tool_points
+
+
+def _blade(length=0.14, width=0.09, n=80):
+    """A flat elliptic blade in the xy plane, centre at the origin, q along +x, its hinge 8 cm
+    behind the centre on the x axis (a lift turns it about −y: the tip up)."""
+    g = np.linspace(-1, 1, n)
+    X, Y = np.meshgrid(g * length / 2, g * width / 2)
+    keep = (X / (length / 2)) ** 2 + (Y / (width / 2)) ** 2 <= 1
+    pts = np.c_[X[keep], Y[keep], np.zeros(keep.sum())]
+    return P.LeafModel(1, np.zeros(3), np.array([0, 0, 1.0]), np.array([1.0, 0, 0]),
+                       np.array([-0.08, 0, 0]), length, pts)
+
+
+def _tcp(x=0.0, z=0.0):
+    """The ring parallel to the blade, centred at (x, 0, z), its handle along +x (away from the
+    hinge: a handle run toward the hinge over the blade would bind near it)."""
+    T = np.diag([-1.0, -1.0, 1.0, 1.0])
+    T[:3, 3] = [x, 0.0, z]
+    return T
+
+
+def _expected(depth, lever):
+    """The turn (rad) that lowers the blade under the tube point nearest the hinge by
+    ``depth`` (the search finds it to within its step and TOL)."""
+    return np.arcsin(depth / lever)
+
+
+def test_tool_points_are_the_tube_centre_line_and_the_handle_axis():
+    P_, rad = tool_points(_tcp())
+    ring = rad == 0.004
+    np.testing.assert_allclose(np.linalg.norm(P_[ring], axis=1), 0.029)
+    assert (P_[~ring, 0] >= 0.033 - 1e-9).all() and (rad[~ring] == 0.006).all()
+
+
+@pytest.mark.parametrize("kind,sign", [("push", -1.0), ("lift", 1.0)])
+def test_a_ring_laid_in_the_blade_turns_it_until_the_tube_clears_it(kind, sign):
+    """The contact pose puts the tube's centre line on the blade: resting on it the leaf turns
+    away by the tube radius at the tube point nearest the hinge (29 mm before the centre,
+    51 mm from the hinge)."""
+    turn = resting_turn(_blade(), _tcp(), kind)
+    assert sign * turn == pytest.approx(_expected(0.004, 0.051), abs=STEP)
+
+
+def test_a_ring_pressed_further_turns_the_leaf_further():
+    turn = resting_turn(_blade(), _tcp(z=-0.010), "push")  # 10 mm into the blade from above
+    r = np.hypot(0.051, 0.010)  # the tube point nearest the hinge, 10 mm under the blade
+    assert -turn == pytest.approx(np.arctan(0.010 / 0.051) + _expected(0.004, r), abs=STEP)
+    assert -turn > np.radians(12)
+
+
+def test_a_tool_that_does_not_reach_the_blade_leaves_it_at_rest():
+    assert resting_turn(_blade(), _tcp(z=0.010), "push") == 0.0  # 10 mm above, pushing down
+    assert resting_turn(_blade(), _tcp(z=-0.010), "lift") == 0.0  # 10 mm below, lifting
+    assert resting_turn(_blade(), _tcp(x=0.20), "push") == 0.0  # beyond the tip
+
+
+def test_tool_points_on_the_far_side_on_the_way_in_do_not_push():
+    """A lift whose stand-off pose is above the blade never gets under it: nothing pushes."""
+    lf = _blade()
+    assert resting_turn(lf, _tcp(), "lift", T_start=_tcp(z=0.03)) == 0.0
+    assert resting_turn(lf, _tcp(), "lift", T_start=_tcp(z=-0.03)) > 0.0
+
+
+def test_a_turn_past_the_search_is_unknown_and_a_bad_kind_is_refused():
+    assert resting_turn(_blade(), _tcp(z=-0.010), "push", max_turn=np.radians(5)) is None
+    with pytest.raises(ValueError, match="lift"):
+        resting_turn(_blade(), _tcp(), "pull")
