@@ -29,7 +29,7 @@ from plans.inspection_policy import (
     Skip,
     choose,
     motion_for,
-    rest_turn_of,
+    rest_contact_of,
 )
 from plans.plan_file import plan_from_dict, plan_to_dict
 from plans.primitives import ToolPlacement, leaf_model
@@ -120,8 +120,8 @@ class LeafInspection:
         approach = next((s for s in ch.plan.segments if s.name == "approach"), None)
         T_start = None if approach is None else np.linalg.inv(
             ctx.T_world_plant(ch.params.theta)) @ ctx.robot.fk(approach.trajectory.positions[0])
-        turn = rest_turn_of(ctx, leaf, ch.candidate, T_plant_tcp, T_start)
-        ch.rest_turn = turn
+        rc = rest_contact_of(ctx, leaf, ch.candidate, T_plant_tcp, T_start)
+        turn = ch.rest_turn = None if rc is None else rc.turn
         ch.prediction = ctx.predict(ctx.twin, self.leaf_id, motion_for(
             ctx, leaf, ch.params.beta if turn is None else turn),
             ctx.T_cam_plant(ch.params.theta), ctx.intrinsics, ch.side, **kw)
@@ -217,7 +217,9 @@ class LeafInspection:
         img = np.asarray(frame.image)
         m = self.ctx.measure(img, ch.prediction, image_before=self.before, seed=self.ctx.seed)
         rec = {"measured_coverage": float(m.coverage), "predicted_coverage":
-               float(ch.predicted_coverage), "measure_notes": list(m.notes)}
+               float(ch.predicted_coverage), "measure_notes": list(m.notes),
+               "fitted_turn_deg": None if m.fitted_angle is None else round(
+                   float(np.degrees(m.fitted_angle)), 1)}
         if out_dir is not None:
             p = self._write_image(Path(out_dir) / f"after-{len(self.history)}.png", img)
             rec["image"] = str(p)

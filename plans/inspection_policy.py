@@ -21,7 +21,7 @@ from plans.collision_world import CollisionWorld
 from plans.errors import PlanningError, PlantModelError
 from plans.geometry import segment_distances
 from plans.kinematics import IKSolver
-from plans.leaf_rest import resting_turn
+from plans.leaf_rest import RestingContact, resting_contact
 from plans.plan_file import Plan
 from plans.planner import JointPlanner, PlannerSettings
 from plans.primitives import (
@@ -530,15 +530,15 @@ def held_coverage(predicted: float, view: ToolView, over, T_plant_tcp: np.ndarra
     return 0.5 * (seen + min(predicted_o, predicted) * (1.0 - view_o.hidden_share(T_plant_tcp)))
 
 
-def rest_turn_of(ctx: InspectionContext, leaf: LeafModel, c: Candidate, T_plant_tcp,
-                 T_plant_start, max_turn: float | None = None) -> float | None:
-    """The leaf's turn (rad) resting against the tool held at ``T_plant_tcp`` (W), the tool
-    having come in through ``T_plant_start``; None when not modelled (settings, a line path)
-    or past ``max_turn`` (rad; default: plans.leaf_rest's search)."""
+def rest_contact_of(ctx: InspectionContext, leaf: LeafModel, c: Candidate, T_plant_tcp,
+                    T_plant_start, max_turn: float | None = None) -> RestingContact | None:
+    """How the leaf rests against the tool held at ``T_plant_tcp`` (W), the tool having come
+    in through ``T_plant_start`` (plans.leaf_rest); None when not modelled (settings, a line
+    path).  Its turn is None past ``max_turn`` (rad; default: plans.leaf_rest's search)."""
     if not ctx.settings.rest_turn or c.path != "arc":
         return None
     kw = {} if max_turn is None else {"max_turn": max_turn}
-    return resting_turn(leaf, T_plant_tcp, c.kind, T_start=T_plant_start, **kw)
+    return resting_contact(leaf, T_plant_tcp, c.kind, T_start=T_plant_start, **kw)
 
 
 def held_at_rest(ctx: InspectionContext, leaf: LeafModel, c: Candidate, turn: float,
@@ -627,6 +627,7 @@ def choose(ctx: InspectionContext, leaf_id: int, mode: str = "auto", *,
         # cost nothing more, and do not count against the budget; the stand-off changes
         # neither the press nor where the tool is held, so each contact is checked once
         swept: dict = {}
+        holds: dict = {}  # … and whether the tool holds the leaf where it rests on it
         free = []
         for r in places[:st.sweep_checks]:
             if view is None and len(free) >= st.max_placements and r.placement != pl0:
@@ -642,9 +643,11 @@ def choose(ctx: InspectionContext, leaf_id: int, mode: str = "auto", *,
                     poses = press_tool_check(pctx, T_c, m, lw, pl.offset, touch)
                     T_end = T_plant_world @ poses[-1]
                     rests = view is not None and st.rest_turn and c.path == "arc"
-                    turn = rest_turn_of(ctx, leaf, c, T_end,
-                                        T_plant_world @ offset_pose(T_c, pl.side, pl.standoff),
-                                        np.radians(st.max_beta_deg)) if rests else None
+                    rc = rest_contact_of(ctx, leaf, c, T_end,
+                                         T_plant_world @ offset_pose(T_c, pl.side, pl.standoff),
+                                         np.radians(st.max_beta_deg)) if rests else None
+                    turn = None if rc is None else rc.turn
+                    holds[k] = True if rc is None else rc.held
                     if rests and turn is None:  # it would rest on the tool past the limit
                         errors["leaf would turn past the limit"] += 1
                         examples.setdefault("leaf would turn past the limit",
@@ -662,22 +665,23 @@ def choose(ctx: InspectionContext, leaf_id: int, mode: str = "auto", *,
                     examples.setdefault("ring sweep blocked", str(e)[:200])
                     swept[k] = None
             if swept[k] is not None:
-                free.append((r, m, swept[k]))
+                free.append((r, m, swept[k], holds.get(k, True)))
         # one objective for the poses of every candidate: the ranking's score (support,
         # clearance, tilt, tipward…) plus the coverage the held tool leaves
         if not free:
             return None
-        if view is not None:
-            free.sort(key=lambda f: (f[0].support <= 0,
+        if view is not None:  # poses that hold the leaf where it rests first (a blade borne
+            # by its tip or one edge slips off), then as ranked
+            free.sort(key=lambda f: (f[0].support <= 0 or not f[3],
                                      -(f[0].score + st.view_weight * f[2])))
-        first = next((f for f in free if f[0].placement == pl0), None)
+        first = next((f for f in free if f[0].placement == pl0), None)  # (r, m, value, holds)
         if first is not None and first[2] >= free[0][2] - 0.05:  # it planned: try it first
             free = [first] + [f for f in free if f is not first]
         free = free[:st.max_placements]
         r0 = free[0][0]
         return _Priced(idx, c, pred, lw, cache, [(f[0].placement, f[1], f[2]) for f in free],
                        [r.placement for r in places],
-                       (r0.support > 0, r0.score + st.view_weight * free[0][2]))
+                       (r0.support > 0 and free[0][3], r0.score + st.view_weight * free[0][2]))
 
     pending = list(enumerate(ranked))
     pool: list[_Priced] = []

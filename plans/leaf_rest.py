@@ -17,10 +17,15 @@ Model (the rigid hinged leaf of the prediction, quasi-static): the blade is the 
 a height field over the blade plane (4 mm cells, holes filled); the tool is its tube's centre
 line (64 points, clearance the tube radius) and the handle's axis (clearance its radius).  The
 leaf's turn δ is the smallest in the pushed direction (0 first) at which every tool point over
-the blade's outline is on the tool's side of it, clear by its radius.
+the blade's outline is on the tool's side of it, clear by its radius.  The points then bearing
+on the blade tell whether the tool holds it there (:class:`RestingContact`): the inspection
+policy plans poses that hold it first — ring_support judges the ring at rest only, and a blade
+that turns and slides along the ring can end up borne by its tip or one edge, where it slips.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -57,18 +62,36 @@ def _rotate(P: np.ndarray, hinge: np.ndarray, axis: np.ndarray, angle: float) ->
     return hinge + v * c + np.cross(axis, v) * s + np.outer(v @ axis, axis) * (1.0 - c)
 
 
-def resting_turn(leaf, T_tcp: np.ndarray, kind: str, *, T_start: np.ndarray | None = None,
-                 tool_cfg: dict | None = None, max_turn: float = MAX_TURN) -> float | None:
+@dataclass(frozen=True)
+class RestingContact:
+    """Where the leaf rests on the held tool: its turn (rad; None past the search) and whether
+    the tool holds it there — the rule :func:`plans.primitives.ring_support` applies at rest:
+    a tool point that bears on the blade well inside its outline, or points on both sides of
+    its midline away from the tip.  A blade borne only by its tip or one side edge slips off
+    the ring (the simulator's leaf mechanics and the bench's slips read the same)."""
+
+    turn: float | None
+    held: bool
+    bearing: int = 0  # tool points bearing on the blade there
+
+
+def resting_contact(leaf, T_tcp: np.ndarray, kind: str, *, T_start: np.ndarray | None = None,
+                    tool_cfg: dict | None = None, max_turn: float = MAX_TURN,
+                    tol: float | None = None) -> RestingContact:
     """The turn (rad, + lifts the tip toward the top normal) at which twin leaf ``leaf`` (a
     :class:`plans.primitives.LeafModel`, its hinge the hypothesis planned under) rests against
     the tool held at ``T_tcp`` (same frame), pushed by a ``kind`` "lift" (tool under the blade)
-    or "push" (over it).  ``T_start``: a tool pose on the way in (the stand-off), where every
-    tool point over the blade is on the side it pushes from — a point then on the far side (the
-    handle over a blade the ring lifts) never pushes it and is left out.  0.0: the tool does not
-    reach the blade (the leaf stays at rest); None: no turn up to ``max_turn`` clears the tool
-    (it holds the blade through itself, or would turn it further than that)."""
+    or "push" (over it), and whether the tool holds it there (points within ``tol`` of the
+    nearest bear on it; default the twin's height noise, plans.primitives.leaf_height_tol).
+    ``T_start``: a tool pose on the way in (the stand-off), where every tool point over the
+    blade is on the side it pushes from — a point then on the far side (the handle over a
+    blade the ring lifts) never pushes it and is left out.  Turn 0.0, not held: the tool does
+    not reach the blade; None: no turn up to ``max_turn`` clears the tool (it holds the blade
+    through itself, or would turn it further than that)."""
     if kind not in ("lift", "push"):
         raise ValueError(f"kind must be 'lift' or 'push', got {kind!r}")
+    from plans.primitives import leaf_height_tol
+
     sgn = 1.0 if kind == "lift" else -1.0  # the tool is on the −normal side for a lift
     field = _BladeField(leaf, sgn)
     P, rad = tool_points(T_tcp, tool_cfg)
@@ -80,10 +103,22 @@ def resting_turn(leaf, T_tcp: np.ndarray, kind: str, *, T_start: np.ndarray | No
     axis, hinge = np.asarray(leaf.hinge_axis, float), np.asarray(leaf.hinge, float)
     for j in range(int(np.floor(max_turn / STEP)) + 1):
         d = sgn * j * STEP
-        over, gap = field.clearance(_rotate(P, hinge, axis, -d), rad)
+        Q = _rotate(P, hinge, axis, -d)
+        over, gap = field.clearance(Q, rad)
         if (gap >= -TOL).all():  # (none over the blade: it is free of the tool there)
-            return float(d)
-    return None
+            if not over.any():
+                return RestingContact(float(d), False)
+            tol = leaf_height_tol(leaf) if tol is None else tol
+            if gap.min() > tol:  # over the blade but off it: the leaf stays at rest
+                return RestingContact(float(d), False)
+            bear = np.nonzero(over)[0][gap <= gap.min() + tol]
+            return RestingContact(float(d), field.holds(Q[bear]), len(bear))
+    return RestingContact(None, False)
+
+
+def resting_turn(leaf, T_tcp: np.ndarray, kind: str, **kw) -> float | None:
+    """:func:`resting_contact`'s turn alone."""
+    return resting_contact(leaf, T_tcp, kind, **kw).turn
 
 
 class _BladeField:
@@ -107,6 +142,18 @@ class _BladeField:
         self.occ, self.surf, self.sgn = occ, surf, sgn
         self.centre = np.asarray(leaf.centre, float)
         self.frame = np.stack([leaf.axis, np.cross(leaf.normal, leaf.axis), leaf.normal], 1)
+        # ring_support's zones: the inside (``SUPPORT_MARGIN`` in), the tip (the last cells
+        # along q_i of the columns in the front quarter) and each row's midline
+        from plans.primitives import SUPPORT_MARGIN
+
+        m = max(1, int(round(SUPPORT_MARGIN / CELL)))
+        self.inner = ndimage.binary_erosion(occ, iterations=m)
+        rows = np.arange(nu)[:, None]
+        u_last = np.where(occ, rows, -1).max(0)
+        front = u_last >= u_last.max() - int(round(0.25 * np.ptp(U) / CELL))
+        self.tip = occ & front[None, :] & (rows >= u_last[None, :] - m)
+        cols = self.v0 + (np.arange(nv) + 0.5) * CELL
+        self.mid = np.array([cols[r].mean() if r.any() else 0.0 for r in occ])
 
     def clearance(self, P: np.ndarray, rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(which points lie over the blade's outline, their clearance from its face on the
@@ -120,3 +167,15 @@ class _BladeField:
         over[over] = self.occ[i[over], k[over]]
         gap = self.surf[i[over], k[over]] - self.sgn * Q[over, 2] - rad[over]
         return over, gap
+
+    def holds(self, P: np.ndarray) -> bool:
+        """Whether tool points ``P`` (bearing on the blade, same frame as :meth:`clearance`)
+        hold it: one well inside the outline, else points on both sides of the midline and
+        none at the tip."""
+        Q = (P - self.centre) @ self.frame
+        i = np.clip(np.floor((Q[:, 0] - self.u0) / CELL).astype(int), 0, self.occ.shape[0] - 1)
+        k = np.clip(np.floor((Q[:, 1] - self.v0) / CELL).astype(int), 0, self.occ.shape[1] - 1)
+        if self.inner[i, k].any():
+            return True
+        v = Q[:, 1] - self.mid[i]
+        return bool(not self.tip[i, k].any() and (v > 0).any() and (v < 0).any())

@@ -120,7 +120,9 @@ def inspect_leaf(st, ctx, leaf_id: int, true_id: int, mode: str, attempts: int,
     rest_true = None
     while True:
         ch = li.choice
-        a = {"params": ch.params.to_json(), "predicted": ch.predicted_coverage}
+        a = {"params": ch.params.to_json(), "predicted": ch.predicted_coverage,
+             "predicted_turn_deg": None if ch.rest_turn is None
+             else float(np.degrees(ch.rest_turn))}
         try:
             li.align(call, st.inspection_turntable, arm=st.arm, camera=cam)
             if rest_true is None:
@@ -132,6 +134,7 @@ def inspect_leaf(st, ctx, leaf_id: int, true_id: int, mode: str, attempts: int,
             a["true"] = true_coverage(world, cam, true_id, ch.side)
             rec = li.capture(call, cam)
             a["measured"] = rec["measured_coverage"]
+            a["fitted_turn_deg"] = rec.get("fitted_turn_deg")
             a["slips"] = sum(e.kind == "slip" and e.leaf_id == true_id for e in mech.events)
             a["neighbours_moved"] = [int(lf.leaf_id) for lf in world.plant.leaves
                                      if lf.leaf_id != true_id

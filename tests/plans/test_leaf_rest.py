@@ -70,3 +70,14 @@ def test_a_turn_past_the_search_is_unknown_and_a_bad_kind_is_refused():
     assert resting_turn(_blade(), _tcp(z=-0.010), "push", max_turn=np.radians(5)) is None
     with pytest.raises(ValueError, match="lift"):
         resting_turn(_blade(), _tcp(), "pull")
+
+
+def test_a_ring_resting_on_the_blade_holds_it_and_one_borne_by_the_tip_does_not():
+    from plans.leaf_rest import resting_contact
+
+    inside = resting_contact(_blade(), _tcp(), "push")  # the whole ring over the blade
+    assert inside.held and inside.bearing > 0
+    tip = resting_contact(_blade(), _tcp(x=0.096), "push")  # only its near arc over the tip
+    assert tip.turn < 0 and not tip.held
+    missed = resting_contact(_blade(), _tcp(z=0.010), "push")
+    assert missed.turn == 0.0 and not missed.held
