@@ -218,8 +218,8 @@ class LeafInspection:
         m = self.ctx.measure(img, ch.prediction, image_before=self.before, seed=self.ctx.seed)
         rec = {"measured_coverage": float(m.coverage), "predicted_coverage":
                float(ch.predicted_coverage), "measure_notes": list(m.notes),
-               "fitted_turn_deg": None if m.fitted_angle is None else round(
-                   float(np.degrees(m.fitted_angle)), 1)}
+               "fitted_turn_deg": None if getattr(m, "fitted_angle", None) is None
+               else round(float(np.degrees(m.fitted_angle)), 1)}
         if out_dir is not None:
             p = self._write_image(Path(out_dir) / f"after-{len(self.history)}.png", img)
             rec["image"] = str(p)
