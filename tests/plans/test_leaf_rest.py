@@ -1,19 +1,14 @@
 import numpy as np
 import pytest
+from test_primitives import _flat_leaf
 
-from plans import primitives as P
 from plans.leaf_rest import STEP, resting_turn, tool_points
 
 
-def _blade(length=0.14, width=0.09, n=80):
-    """A flat elliptic blade in the xy plane, centre at the origin, q along +x, its hinge 8 cm
-    behind the centre on the x axis (a lift turns it about −y: the tip up)."""
-    g = np.linspace(-1, 1, n)
-    X, Y = np.meshgrid(g * length / 2, g * width / 2)
-    keep = (X / (length / 2)) ** 2 + (Y / (width / 2)) ** 2 <= 1
-    pts = np.c_[X[keep], Y[keep], np.zeros(keep.sum())]
-    return P.LeafModel(1, np.zeros(3), np.array([0, 0, 1.0]), np.array([1.0, 0, 0]),
-                       np.array([-0.08, 0, 0]), length, pts)
+def _blade():
+    """A flat 14 × 9 cm elliptic blade in the xy plane, centre at the origin, q along +x, its
+    hinge 8 cm behind the centre on the x axis (a lift turns it about −y: the tip up)."""
+    return _flat_leaf(0.14, 0.09, n=80)
 
 
 def _tcp(x=0.0, z=0.0):
