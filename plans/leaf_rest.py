@@ -11,7 +11,12 @@ tube points within 6 mm of it (the blade through the hole: the tool hid 0.04–0
 side, predicted coverage 0.95), while the true blade rested under the tube (13 points touching)
 and the tool hid 0.47 (true coverage 0.53).  Turning the same twin leaf by the true angle about
 its estimated hinge gave 0.70–0.74; about the true hinge 0.53 — so the turn is the larger part
-of that error, and the tool's pose, which the plan fixes, tells it.
+of that error, and the tool's pose, which the plan fixes, tells it.  On the eight-preset
+inspection bench (7cef336, 27 motions that moved the leaf) the coverage predicted at the
+resting turn was within 0.10 of the truth at the median (0.25 at β before), but the resting
+turn itself was 14° off on average against β's 6.6°, mostly too far: the twin's hinge (its
+petiole's start) lies nearer the blade than the true attachment (pepper-3 leaf 104: 2.3 cm), so
+its lever is short and the tube's last millimetres turn it further.
 
 Model (the rigid hinged leaf of the prediction, quasi-static): the blade is the twin's points as
 a height field over the blade plane (4 mm cells, holes filled); the tool is its tube's centre
