@@ -127,38 +127,17 @@ def resting_turn(leaf, T_tcp: np.ndarray, kind: str, **kw) -> float | None:
 
 
 class _BladeField:
-    """The twin blade at rest as a height field over its plane: the face the tool meets."""
+    """The twin blade at rest as the tool meets it (plans.primitives.BladeHeightField, the
+    grid ring_support judges a hold on), in the leaf's rest frame."""
 
     def __init__(self, leaf, sgn: float):
-        from scipy import ndimage
+        from plans.primitives import BladeHeightField
 
-        from plans.primitives import _blade_grid
-
-        U, V, W, self.u0, self.v0, nu, nv, iu, jv = _blade_grid(leaf, CELL)
-        occ = np.zeros((nu, nv), bool)
-        occ[iu, jv] = True
-        surf = np.full((nu, nv), np.inf)  # sgn·W of the face toward the tool (its minimum)
-        np.minimum.at(surf, (iu, jv), sgn * W)
-        occ = ndimage.binary_fill_holes(ndimage.binary_closing(occ, iterations=1))
-        if np.isinf(surf[occ]).any():  # filled cells: the nearest measured height
-            idx = ndimage.distance_transform_edt(np.isinf(surf), return_distances=False,
-                                                 return_indices=True)
-            surf = surf[tuple(idx)]
-        self.occ, self.surf, self.sgn = occ, surf, sgn
+        f = BladeHeightField(leaf, "below" if sgn > 0 else "above", CELL)
+        self.u0, self.v0, self.occ, self.surf, self.sgn = f.u0, f.v0, f.occ, f.low, sgn
+        self.inner, self.mid, self._field = f.inner, f.mid, f
         self.centre = np.asarray(leaf.centre, float)
         self.frame = np.stack([leaf.axis, np.cross(leaf.normal, leaf.axis), leaf.normal], 1)
-        # ring_support's zones: the inside (``SUPPORT_MARGIN`` in), the tip (the last cells
-        # along q_i of the columns in the front quarter) and each row's midline
-        from plans.primitives import SUPPORT_MARGIN
-
-        m = max(1, int(round(SUPPORT_MARGIN / CELL)))
-        self.inner = ndimage.binary_erosion(occ, iterations=m)
-        rows = np.arange(nu)[:, None]
-        u_last = np.where(occ, rows, -1).max(0)
-        front = u_last >= u_last.max() - int(round(0.25 * np.ptp(U) / CELL))
-        self.tip = occ & front[None, :] & (rows >= u_last[None, :] - m)
-        cols = self.v0 + (np.arange(nv) + 0.5) * CELL
-        self.mid = np.array([cols[r].mean() if r.any() else 0.0 for r in occ])
 
     def clearance(self, P: np.ndarray, rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(which points lie over the blade's outline, their clearance from its face on the
@@ -183,4 +162,5 @@ class _BladeField:
         if self.inner[i, k].any():
             return True
         v = Q[:, 1] - self.mid[i]
-        return bool(not self.tip[i, k].any() and (v > 0).any() and (v < 0).any())
+        return bool(not (self.occ[i, k] & self._field.tip_zone(i, k)).any()
+                    and (v > 0).any() and (v < 0).any())

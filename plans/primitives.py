@@ -379,6 +379,45 @@ def _blade_grid(leaf: LeafModel, cell: float):
     return U, V, W, u0, v0, nu, nv, iu, jv
 
 
+class BladeHeightField:
+    """The twin blade at rest as a height field on :func:`_blade_grid`'s grid, holes filled:
+    the face a tool meets from ``side`` "below" (``low``: the lowest W per cell) or "above"
+    (the highest, as −W), the outline ``occ``, its inside ``inner`` (``margin`` in), the tip
+    zone and each row's midline — what a ring's hold on the blade is judged by
+    (:func:`ring_support` at rest, plans.leaf_rest where the leaf rests on the tool)."""
+
+    def __init__(self, leaf: LeafModel, side: str = "below", cell: float = SUPPORT_CELL,
+                 margin: float = SUPPORT_MARGIN):
+        from scipy import ndimage
+
+        U, V, W, u0, v0, nu, nv, iu, jv = _blade_grid(leaf, cell)
+        self.U, self.W, self.u0, self.v0, self.nu, self.nv, self.iu, self.jv = \
+            U, W, u0, v0, nu, nv, iu, jv
+        self.cell, self.margin = cell, margin
+        occ = np.zeros((nu, nv), bool)
+        occ[iu, jv] = True
+        low = np.full((nu, nv), np.inf)
+        np.minimum.at(low, (iu, jv), -W if side == "above" else W)  # a push meets the highest
+        occ = ndimage.binary_fill_holes(ndimage.binary_closing(occ, iterations=1))
+        if np.isinf(low[occ]).any():  # filled cells: the nearest measured height
+            idx = ndimage.distance_transform_edt(np.isinf(low), return_distances=False,
+                                                 return_indices=True)
+            low = low[tuple(idx)]
+        self.occ, self.low = occ, low
+        self.inner = ndimage.binary_erosion(occ, iterations=max(1, int(round(margin / cell))))
+        rows = np.arange(nu)[:, None]
+        self.u_last = np.where(occ, rows, -1).max(0)  # the tip: the last cell along q_i per column
+        self.front = self.u_last >= self.u_last.max() - int(round(0.25 * (U.max() - U.min())
+                                                                  / cell))
+        cols = np.arange(nv) * cell + v0 + cell / 2
+        self.mid = np.array([cols[r].mean() if r.any() else 0.0 for r in occ])
+
+    def tip_zone(self, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+        """Whether cells (i, j) (in the grid) lie in the tip zone: within ``margin`` of the last
+        cell of a column in the blade's front quarter."""
+        return self.front[j] & (i >= self.u_last[j] - int(round(self.margin / self.cell)))
+
+
 def leaf_height_tol(leaf: LeafModel, cell: float = SUPPORT_CELL) -> float:
     """:func:`twin_height_tol` of a twin leaf on ring_support's grid: one per leaf, where
     ring_support is asked for every ring pose."""
@@ -407,21 +446,11 @@ def ring_support(leaf: LeafModel, offset: float, across: float = 0.0, *, side: s
     tip lifts it by the tip."""
     from scipy import ndimage
 
-    U, V, W, u0, v0, nu, nv, iu, jv = _blade_grid(leaf, cell)
+    bf = BladeHeightField(leaf, side, cell, margin)
+    U, u0, v0, nu, nv = bf.U, bf.u0, bf.v0, bf.nu, bf.nv
+    occ, low, inner = bf.occ, bf.low, bf.inner
     if tol is None:
-        tol = twin_height_tol(iu * nv + jv, W)
-    if side == "above":
-        W = -W  # a push meets the highest blade points first
-    occ = np.zeros((nu, nv), bool)
-    occ[iu, jv] = True
-    low = np.full((nu, nv), np.inf)
-    np.minimum.at(low, (iu, jv), W)
-    occ = ndimage.binary_fill_holes(ndimage.binary_closing(occ, iterations=1))
-    if np.isinf(low[occ]).any():  # filled cells: the nearest measured height
-        idx = ndimage.distance_transform_edt(np.isinf(low), return_distances=False,
-                                             return_indices=True)
-        low = low[tuple(idx)]
-    inner = ndimage.binary_erosion(occ, iterations=max(1, int(round(margin / cell))))
+        tol = twin_height_tol(bf.iu * nv + bf.jv, bf.W)
     k = np.linspace(0, 2 * np.pi, 64, endpoint=False)
     du, dv = radius * np.cos(k), radius * np.sin(k)
     lift = np.zeros(len(k))  # how far a tool point stands out of the tube's surface
@@ -444,12 +473,9 @@ def ring_support(leaf: LeafModel, offset: float, across: float = 0.0, *, side: s
     first = on & (gap <= gap.min() + tol)
     interior = on & inner[ic, jc]
     rows = np.arange(nu)[:, None]
-    u_last = np.where(occ, rows, -1).max(0)  # the tip: the last cell along q_i per column
-    front = u_last >= u_last.max() - int(round(0.25 * (U.max() - U.min()) / cell))
-    tip_zone = on & front[jc] & (ic >= u_last[jc] - int(round(margin / cell)))
+    tip_zone = on & bf.tip_zone(ic, jc)
     if not (first & interior).any():
-        cols = np.arange(nv) * cell + v0 + cell / 2
-        mid = np.array([cols[r].mean() if r.any() else 0.0 for r in occ])[ic]
+        mid = bf.mid[ic]
         v = across + dv
         if (first & tip_zone).any() or not ((first & (v > mid)).any()
                                             and (first & (v < mid)).any()):
