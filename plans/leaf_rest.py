@@ -61,10 +61,10 @@ def tool_points(T_tcp: np.ndarray, tool_cfg: dict | None = None, n_ring: int = 6
 
 
 def _rotate(P: np.ndarray, hinge: np.ndarray, axis: np.ndarray, angle: float) -> np.ndarray:
-    """Points ``P`` turned by ``angle`` about the axis through ``hinge`` (Rodrigues)."""
-    v = P - hinge
-    c, s = np.cos(angle), np.sin(angle)
-    return hinge + v * c + np.cross(axis, v) * s + np.outer(v @ axis, axis) * (1.0 - c)
+    """Points ``P`` turned by ``angle`` about the axis through ``hinge``."""
+    from plans.primitives import rotation
+
+    return hinge + (P - hinge) @ rotation(axis, angle).T
 
 
 @dataclass(frozen=True)
