@@ -95,7 +95,7 @@ def resting_contact(leaf, T_tcp: np.ndarray, kind: str, *, T_start: np.ndarray |
     through itself, or would turn it further than that)."""
     if kind not in ("lift", "push"):
         raise ValueError(f"kind must be 'lift' or 'push', got {kind!r}")
-    from plans.primitives import leaf_height_tol
+    from plans.primitives import twin_height_tol
 
     sgn = 1.0 if kind == "lift" else -1.0  # the tool is on the −normal side for a lift
     field = _BladeField(leaf, sgn)
@@ -113,7 +113,9 @@ def resting_contact(leaf, T_tcp: np.ndarray, kind: str, *, T_start: np.ndarray |
         if (gap >= -TOL).all():  # (none over the blade: it is free of the tool there)
             if not over.any():
                 return RestingContact(float(d), False)
-            tol = leaf_height_tol(leaf) if tol is None else tol
+            if tol is None:  # the twin's height noise (primitives.leaf_height_tol), its grid
+                f = field.f
+                tol = twin_height_tol(f.iu * f.nv + f.jv, f.W)
             if gap.min() > tol:  # over the blade but off it: the leaf stays at rest
                 return RestingContact(float(d), False)
             bear = np.nonzero(over)[0][gap <= gap.min() + tol]
@@ -127,15 +129,14 @@ def resting_turn(leaf, T_tcp: np.ndarray, kind: str, **kw) -> float | None:
 
 
 class _BladeField:
-    """The twin blade at rest as the tool meets it (plans.primitives.BladeHeightField, the
-    grid ring_support judges a hold on), in the leaf's rest frame."""
+    """The twin blade at rest as the tool meets it (plans.primitives.BladeHeightField ``f``,
+    the grid ring_support judges a hold on), in the leaf's rest frame."""
 
     def __init__(self, leaf, sgn: float):
         from plans.primitives import BladeHeightField
 
-        f = BladeHeightField(leaf, "below" if sgn > 0 else "above", CELL)
-        self.u0, self.v0, self.occ, self.surf, self.sgn = f.u0, f.v0, f.occ, f.low, sgn
-        self.inner, self.mid, self._field = f.inner, f.mid, f
+        self.f = BladeHeightField(leaf, "below" if sgn > 0 else "above", CELL)
+        self.sgn = sgn
         self.centre = np.asarray(leaf.centre, float)
         self.frame = np.stack([leaf.axis, np.cross(leaf.normal, leaf.axis), leaf.normal], 1)
 
@@ -143,24 +144,23 @@ class _BladeField:
         """(which points lie over the blade's outline, their clearance from its face on the
         tool's side less their radius, m; < 0: in the blade) for points ``P`` in the leaf's
         rest frame's parent frame."""
-        Q = (P - self.centre) @ self.frame
-        nu, nv = self.occ.shape
-        i = np.floor((Q[:, 0] - self.u0) / CELL).astype(int)
-        k = np.floor((Q[:, 1] - self.v0) / CELL).astype(int)
-        over = (i >= 0) & (i < nu) & (k >= 0) & (k < nv)
-        over[over] = self.occ[i[over], k[over]]
-        gap = self.surf[i[over], k[over]] - self.sgn * Q[over, 2] - rad[over]
+        f, Q = self.f, (P - self.centre) @ self.frame
+        i = np.floor((Q[:, 0] - f.u0) / CELL).astype(int)
+        k = np.floor((Q[:, 1] - f.v0) / CELL).astype(int)
+        over = (i >= 0) & (i < f.nu) & (k >= 0) & (k < f.nv)
+        over[over] = f.occ[i[over], k[over]]
+        gap = f.low[i[over], k[over]] - self.sgn * Q[over, 2] - rad[over]
         return over, gap
 
     def holds(self, P: np.ndarray) -> bool:
         """Whether tool points ``P`` (bearing on the blade, same frame as :meth:`clearance`)
         hold it: one well inside the outline, else points on both sides of the midline and
         none at the tip."""
-        Q = (P - self.centre) @ self.frame
-        i = np.clip(np.floor((Q[:, 0] - self.u0) / CELL).astype(int), 0, self.occ.shape[0] - 1)
-        k = np.clip(np.floor((Q[:, 1] - self.v0) / CELL).astype(int), 0, self.occ.shape[1] - 1)
-        if self.inner[i, k].any():
+        f, Q = self.f, (P - self.centre) @ self.frame
+        i = np.clip(np.floor((Q[:, 0] - f.u0) / CELL).astype(int), 0, f.nu - 1)
+        k = np.clip(np.floor((Q[:, 1] - f.v0) / CELL).astype(int), 0, f.nv - 1)
+        if f.inner[i, k].any():
             return True
-        v = Q[:, 1] - self.mid[i]
-        return bool(not (self.occ[i, k] & self._field.tip_zone(i, k)).any()
-                    and (v > 0).any() and (v < 0).any())
+        v = Q[:, 1] - f.mid[i]
+        return bool(not (f.occ[i, k] & f.tip_zone(i, k)).any() and (v > 0).any()
+                    and (v < 0).any())
