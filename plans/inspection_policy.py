@@ -642,13 +642,13 @@ def choose(ctx: InspectionContext, leaf_id: int, mode: str = "auto", *,
                     T_c = contact_pose(lw, pl, toward)
                     poses = press_tool_check(pctx, T_c, m, lw, pl.offset, touch)
                     T_end = T_plant_world @ poses[-1]
-                    rests = view is not None and st.rest_turn and c.path == "arc"
-                    rc = rest_contact_of(ctx, leaf, c, T_end,
-                                         T_plant_world @ offset_pose(T_c, pl.side, pl.standoff),
-                                         np.radians(st.max_beta_deg)) if rests else None
+                    rc = None if view is None else rest_contact_of(
+                        ctx, leaf, c, T_end,
+                        T_plant_world @ offset_pose(T_c, pl.side, pl.standoff),
+                        np.radians(st.max_beta_deg))
                     turn = None if rc is None else rc.turn
                     holds[k] = True if rc is None else rc.held
-                    if rests and turn is None:  # it would rest on the tool past the limit
+                    if rc is not None and turn is None:  # it would rest past the limit
                         errors["leaf would turn past the limit"] += 1
                         examples.setdefault("leaf would turn past the limit",
                                             f"more than {st.max_beta_deg:.0f}° resting on the "
