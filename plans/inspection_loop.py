@@ -110,17 +110,21 @@ class LeafInspection:
         except ImportError:
             ring_tool_parts = None
         press = next(s for s in ch.plan.segments if s.name in PRESS)
-        T_world_tcp = ctx.robot.fk(press.trajectory.positions[-1])
-        T_plant_tcp = np.linalg.inv(ctx.T_world_plant(ch.params.theta)) @ T_world_tcp
+        T_plant_world = np.linalg.inv(ctx.T_world_plant(ch.params.theta))
+        Q = press.trajectory.positions
+        T_plant_tcp = T_plant_world @ ctx.robot.fk(Q[-1])
+        path = [T_plant_world @ ctx.robot.fk(q)  # the press, ~24 poses (leaf_rest fills in)
+                for q in Q[:-1][::max(1, len(Q) // 24)]]
         leaf = leaf_model(ctx.twin, self.leaf_id).with_hinge(ch.candidate.hinge)
         kw = {}
         if ring_tool_parts is not None:
             kw["tool_parts_W"] = ring_tool_parts(T_plant_tcp)
         # the leaf resting against the held tool (plans.leaf_rest), else turned by β
         approach = next((s for s in ch.plan.segments if s.name == "approach"), None)
-        T_start = None if approach is None else np.linalg.inv(
-            ctx.T_world_plant(ch.params.theta)) @ ctx.robot.fk(approach.trajectory.positions[0])
-        rc = rest_contact_of(ctx, leaf, ch.candidate, T_plant_tcp, T_start)
+        T_start = None if approach is None else T_plant_world @ ctx.robot.fk(
+            approach.trajectory.positions[0])
+        rc = rest_contact_of(ctx, leaf, ch.candidate, ch.params.placement.side, T_plant_tcp,
+                             T_start, path)
         turn = ch.rest_turn = None if rc is None else rc.turn
         ch.prediction = ctx.predict(ctx.twin, self.leaf_id, motion_for(
             ctx, leaf, ch.params.beta if turn is None else turn),

@@ -530,15 +530,19 @@ def held_coverage(predicted: float, view: ToolView, over, T_plant_tcp: np.ndarra
     return 0.5 * (seen + min(predicted_o, predicted) * (1.0 - view_o.hidden_share(T_plant_tcp)))
 
 
-def rest_contact_of(ctx: InspectionContext, leaf: LeafModel, c: Candidate, T_plant_tcp,
-                    T_plant_start, max_turn: float | None = None) -> RestingContact | None:
-    """How the leaf rests against the tool held at ``T_plant_tcp`` (W), the tool having come
-    in through ``T_plant_start`` (plans.leaf_rest); None when not modelled (settings, a line
-    path).  Its turn is None past ``max_turn`` (rad; default: plans.leaf_rest's search)."""
+def rest_contact_of(ctx: InspectionContext, leaf: LeafModel, c: Candidate, side: str,
+                    T_plant_tcp, T_plant_start, path=(),
+                    max_turn: float | None = None) -> RestingContact | None:
+    """How the leaf rests against the tool held at ``T_plant_tcp`` (W) on the blade's ``side``
+    (the placement's), the tool having come in through ``T_plant_start`` and pressed along
+    ``path`` (W poses from the press's start; plans.leaf_rest); None when not modelled
+    (settings, a line path).  Its turn is None past ``max_turn`` (rad; default:
+    plans.leaf_rest's search)."""
     if not ctx.settings.rest_turn or c.path != "arc":
         return None
     kw = {} if max_turn is None else {"max_turn": max_turn}
-    return resting_contact(leaf, T_plant_tcp, c.kind, T_start=T_plant_start, **kw)
+    return resting_contact(leaf, T_plant_tcp, c.kind, side=side, T_start=T_plant_start,
+                           path=path, **kw)
 
 
 def held_at_rest(ctx: InspectionContext, leaf: LeafModel, c: Candidate, turn: float,
@@ -643,8 +647,9 @@ def choose(ctx: InspectionContext, leaf_id: int, mode: str = "auto", *,
                     poses = press_tool_check(pctx, T_c, m, lw, pl.offset, touch)
                     T_end = T_plant_world @ poses[-1]
                     rc = None if view is None else rest_contact_of(
-                        ctx, leaf, c, T_end,
+                        ctx, leaf, c, pl.side, T_end,
                         T_plant_world @ offset_pose(T_c, pl.side, pl.standoff),
+                        [T_plant_world @ T for T in [T_c, *poses[:-1]]],
                         np.radians(st.max_beta_deg))
                     turn = None if rc is None else rc.turn
                     holds[k] = True if rc is None else rc.held

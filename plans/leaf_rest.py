@@ -38,6 +38,7 @@ CELL = 0.004  # m: the blade's height-field grid
 STEP = np.radians(1.0)  # the turns tried, from rest outward
 MAX_TURN = np.radians(90.0)
 TOL = 0.0005  # m: a tool point this deep in the blade still counts as touching it
+PATH_STEP = 0.003  # m: the most a tool point moves between two poses the leaf is followed at
 
 
 def tool_points(T_tcp: np.ndarray, tool_cfg: dict | None = None, n_ring: int = 64,
@@ -80,47 +81,128 @@ class RestingContact:
     bearing: int = 0  # tool points bearing on the blade there
 
 
-def resting_contact(leaf, T_tcp: np.ndarray, kind: str, *, T_start: np.ndarray | None = None,
-                    tool_cfg: dict | None = None, max_turn: float = MAX_TURN,
-                    tol: float | None = None) -> RestingContact:
+def resting_contact(leaf, T_tcp: np.ndarray, kind: str, *, side: str | None = None,
+                    T_start: np.ndarray | None = None, path=(), tool_cfg: dict | None = None,
+                    max_turn: float = MAX_TURN, tol: float | None = None) -> RestingContact:
     """The turn (rad, + lifts the tip toward the top normal) at which twin leaf ``leaf`` (a
     :class:`plans.primitives.LeafModel`, its hinge the hypothesis planned under) rests against
-    the tool held at ``T_tcp`` (same frame), pushed by a ``kind`` "lift" (tool under the blade)
-    or "push" (over it), and whether the tool holds it there (points within ``tol`` of the
-    nearest bear on it; default the twin's height noise, plans.primitives.leaf_height_tol).
+    the tool held at ``T_tcp`` (same frame), turned by a ``kind`` "lift" (+) or "push" (−)
+    from the blade's ``side`` "below" or "above" (default the paper's: below for a lift, above
+    for a push; :func:`plans.primitives.ring_side` gives the other where the hinge projects
+    tipward of the ring, and a lift then comes from above), and whether the tool holds it
+    there (points within ``tol`` of the nearest bear on it; default the twin's height noise,
+    plans.primitives.leaf_height_tol).
     ``T_start``: a tool pose on the way in (the stand-off), where every tool point over the
     blade is on the side it pushes from — a point then on the far side (the handle over a
-    blade the ring lifts) never pushes it and is left out.  Turn 0.0, not held: the tool does
-    not reach the blade; None: no turn up to ``max_turn`` clears the tool (it holds the blade
-    through itself, or would turn it further than that)."""
+    blade the ring lifts) never pushes it and is left out.  ``path``: the tool's poses from
+    the press's start up to ``T_tcp``; the leaf is followed along them (pushed where the tool
+    goes into it, springing back toward rest where the tool lets it), so a tool that carried
+    the blade past where its outline lies at rest still holds it.  Turn 0.0, not held: the
+    tool does not reach the blade; None: no turn up to ``max_turn`` clears the tool (it holds
+    the blade through itself, or would turn it further than that)."""
     if kind not in ("lift", "push"):
         raise ValueError(f"kind must be 'lift' or 'push', got {kind!r}")
     from plans.primitives import twin_height_tol
 
-    sgn = 1.0 if kind == "lift" else -1.0  # the tool is on the −normal side for a lift
-    field = _BladeField(leaf, sgn)
-    P, rad = tool_points(T_tcp, tool_cfg)
+    if side is None:
+        side = "below" if kind == "lift" else "above"
+    if side not in ("below", "above"):
+        raise ValueError(f"side must be 'below' or 'above', got {side!r}")
+    sgn = 1.0 if kind == "lift" else -1.0  # the turn's sign
+    field = _BladeField(leaf, side)
+    P_tool, rad = tool_points(np.eye(4), tool_cfg)
+    keep = np.ones(len(P_tool), bool)
     if T_start is not None:
-        over, gap = field.clearance(tool_points(T_start, tool_cfg)[0], rad)
-        far_side = np.zeros(len(P), bool)
-        far_side[over] = gap < -rad[over]
-        P, rad = P[~far_side], rad[~far_side]
-    axis, hinge = np.asarray(leaf.hinge_axis, float), np.asarray(leaf.hinge, float)
-    for j in range(int(np.floor(max_turn / STEP)) + 1):
-        d = sgn * j * STEP
-        Q = _rotate(P, hinge, axis, -d)
-        over, gap = field.clearance(Q, rad)
-        if (gap >= -TOL).all():  # (none over the blade: it is free of the tool there)
-            if not over.any():
-                return RestingContact(float(d), False)
-            if tol is None:  # the twin's height noise (primitives.leaf_height_tol), its grid
-                f = field.f
-                tol = twin_height_tol(f.iu * f.nv + f.jv, f.W)
-            if gap.min() > tol:  # over the blade but off it: the leaf stays at rest
-                return RestingContact(float(d), False)
-            bear = np.nonzero(over)[0][gap <= gap.min() + tol]
-            return RestingContact(float(d), field.holds(Q[bear]), len(bear))
-    return RestingContact(None, False)
+        over, gap = field.clearance(_placed(P_tool, T_start), rad)
+        keep[np.nonzero(over)[0][gap < -rad[over]]] = False
+    P_tool, rad = P_tool[keep], rad[keep]
+    follow = _Follower(field, rad, np.asarray(leaf.hinge, float),
+                       np.asarray(leaf.hinge_axis, float), sgn, max_turn)
+    d = 0.0
+    for T in _subdivided([*path, T_tcp], P_tool):
+        d = follow.settle(_placed(P_tool, T), d)
+        if d is None:
+            return RestingContact(None, False)
+    P = _placed(P_tool, T_tcp)
+    d = follow.refine(P, d)
+    Q = _rotate(P, follow.hinge, follow.axis, -d)
+    over, gap = field.clearance(Q, rad)
+    if not over.any():  # none over the blade: it is free of the tool there
+        return RestingContact(float(d), False)
+    if tol is None:  # the twin's height noise (primitives.leaf_height_tol), its grid
+        f = field.f
+        tol = twin_height_tol(f.iu * f.nv + f.jv, f.W)
+    if d == 0.0 and gap.min() > tol:  # over the blade but off it: the leaf stays at rest
+        return RestingContact(0.0, False)
+    bear = np.nonzero(over)[0][gap <= gap.min() + tol]
+    return RestingContact(float(d), field.holds(Q[bear]), len(bear))
+
+
+def _placed(P_tool: np.ndarray, T: np.ndarray) -> np.ndarray:
+    T = np.asarray(T, float)
+    return P_tool @ T[:3, :3].T + T[:3, 3]
+
+
+def _subdivided(poses: list, P_tool: np.ndarray, step: float = PATH_STEP) -> list:
+    """``poses`` with poses between them so that no tool point moves more than ``step``
+    between two: the leaf follows the tool only while the tool stays in contact with it."""
+    from plans.cartesian import interpolate_pose
+
+    out = [np.asarray(poses[0], float)]
+    for T in poses[1:]:
+        T = np.asarray(T, float)
+        move = np.linalg.norm(_placed(P_tool, T) - _placed(P_tool, out[-1]), axis=1).max()
+        n = max(1, int(np.ceil(move / step)))
+        out.extend(interpolate_pose(out[-1], T, k / n) for k in range(1, n))
+        out.append(T)
+    return out
+
+
+class _Follower:
+    """The quasi-static leaf of the simulator's model and of the prediction: at every tool pose
+    it takes the turn nearest rest it can reach from where it was without going through the
+    tool."""
+
+    def __init__(self, field, rad, hinge, axis, sgn, max_turn):
+        self.field, self.rad, self.hinge, self.axis = field, rad, hinge, axis
+        self.sgn, self.max_turn = sgn, max_turn
+
+    def clear(self, P: np.ndarray, d: float) -> bool:
+        """Whether every tool point over the blade turned by ``d`` is on the tool's side."""
+        return bool((self.field.clearance(_rotate(P, self.hinge, self.axis, -d),
+                                          self.rad)[1] >= -TOL).all())
+
+    def settle(self, P: np.ndarray, d: float) -> float | None:
+        """The turn the leaf at ``d`` takes against tool points ``P``, on the ``STEP`` grid
+        (None: pushed past ``max_turn``)."""
+        if not self.clear(P, d):  # pushed on
+            while abs(d) <= self.max_turn + 1e-9:
+                d = self.sgn * (round(abs(d) / STEP) + 1) * STEP
+                if abs(d) <= self.max_turn + 1e-9 and self.clear(P, d):
+                    return d
+            return None
+        while d != 0.0:  # springs back until the tool stops it
+            back = self.sgn * max(0.0, abs(d) - STEP)
+            if not self.clear(P, back):
+                return d
+            d = back
+        return 0.0
+
+    def refine(self, P: np.ndarray, d: float, n: int = 5) -> float:
+        """``d`` (clear, on the grid) moved toward rest by bisection to within STEP / 2^n of
+        where the tool stops the leaf."""
+        if d == 0.0:
+            return 0.0
+        clear, blocked = d, self.sgn * max(0.0, abs(d) - STEP)
+        if self.clear(P, blocked):
+            return blocked
+        for _ in range(n):
+            mid = 0.5 * (clear + blocked)
+            if self.clear(P, mid):
+                clear = mid
+            else:
+                blocked = mid
+        return clear
 
 
 def resting_turn(leaf, T_tcp: np.ndarray, kind: str, **kw) -> float | None:
@@ -132,11 +214,11 @@ class _BladeField:
     """The twin blade at rest as the tool meets it (plans.primitives.BladeHeightField ``f``,
     the grid ring_support judges a hold on), in the leaf's rest frame."""
 
-    def __init__(self, leaf, sgn: float):
+    def __init__(self, leaf, side: str):
         from plans.primitives import BladeHeightField
 
-        self.f = BladeHeightField(leaf, "below" if sgn > 0 else "above", CELL)
-        self.sgn = sgn
+        self.f = BladeHeightField(leaf, side, CELL)
+        self.sgn = 1.0 if side == "below" else -1.0  # the tool on the −normal side: below
         self.centre = np.asarray(leaf.centre, float)
         self.frame = np.stack([leaf.axis, np.cross(leaf.normal, leaf.axis), leaf.normal], 1)
 
