@@ -28,6 +28,8 @@ from drivers.interfaces import CameraIntrinsics
 from plans.plant_obstacles import leaf_surface_mesh
 
 SIDES = ("underside", "top")
+ALONE_MARGIN_PX = 112  # LeafAlone's occluders reach this far round the leaf: the measurement
+# moves it up to ~90 px for the hinge's error and 15 px for the registration's
 TOOL_ID = -1  # occluder id of the tool (and anything else passed in tool_parts_W)
 PETIOLE_REACH = 0.02  # m: a stem chain ending this close to a blade base is its petiole
 SELF_TOL = 1.5e-3  # m: a hit this close before a sample is the sample's own surface
@@ -475,6 +477,20 @@ def _check_pose(T: np.ndarray) -> np.ndarray:
 # ----------------------------------------------------------------------------------------
 
 
+@dataclass(frozen=True)
+class LeafAlone:
+    """The target leaf rendered alone, each pixel with its depth, and the depth of everything
+    else (other components, the tool) over the leaf's image box widened by ``ALONE_MARGIN_PX``:
+    what the measurement needs to move the leaf in the image (by the hinge's error) and
+    occlude it again where it lands."""
+
+    leaf_mask: np.ndarray  # (H, W) bool
+    visible_mask: np.ndarray  # (H, W) bool, its hidden side
+    leaf_pixel_area: np.ndarray  # (H, W) m² of leaf surface per pixel
+    depth: np.ndarray  # (H, W) m along the ray to the leaf, inf elsewhere
+    occluder_depth: np.ndarray  # (H, W) m along the ray to anything else, inf elsewhere
+
+
 @dataclass
 class CoveragePrediction:
     """What the twin says the inspection camera will see of the leaf's hidden side."""
@@ -498,6 +514,10 @@ class CoveragePrediction:
     # the measurement must not take the tool's arrival for the leaf's change
     tool_mask: np.ndarray | None = None
     px_per_m: float = float("nan")  # image scale at the leaf: f / its depth (masks=True)
+    # the moved leaf alone, with depths (masks=True with a motion): the measurement moves the
+    # leaf by the hinge's error, and what hid the twin's leaf where the twin put it is no guide
+    # to what hides it where it lands (the tool, which the arm placed, and the neighbours stay)
+    alone: LeafAlone | None = None
     motion: LeafMotion | None = None
     notes: list[str] = field(default_factory=list)
     # the same prediction for the leaf turned by another angle about the same hinge (masks on,
@@ -623,7 +643,7 @@ def predict_coverage(twin, leaf_id: int, motion: LeafMotion | None, T_cam_plant,
     leaf_mask = np.zeros((H, W_), bool)
     px_area = np.zeros((H, W_), np.float64)
     notes = []
-    leaf_px = change = tool_px = None
+    leaf_px = change = tool_px = alone = None
     px_per_m = float("nan")
     if masks:
         z = (V @ T_cam_plant[:3, :3].T + T_cam_plant[:3, 3])[:, 2]
@@ -642,6 +662,12 @@ def predict_coverage(twin, leaf_id: int, motion: LeafMotion | None, T_cam_plant,
         if Vt:  # the tool where nothing is in front of it (one ray per pixel of its box)
             tool_px = _cast_ids(scene, _box(np.concatenate(Vt), T_cam_plant, intrinsics),
                                 T_cam_plant, intrinsics) == TOOL_ID
+        if T_leaf is not None:
+            lm, vm, la, dep = _render_leaf(_Scene(parts[:1]), leaf_id, V, n_top, T_cam_plant,
+                                           intrinsics, side, depth=True)
+            box = _widened(_box(V, T_cam_plant, intrinsics), ALONE_MARGIN_PX, intrinsics)
+            alone = LeafAlone(lm, vm, la, dep, _cast_depth(_Scene(parts[1:]), box, T_cam_plant,
+                                                          intrinsics))
         px_area = np.where(vis_mask, leaf_px, 0.0)
         a_px = float(px_area.sum())
         if a_px > 0 and coverage > 0:
@@ -650,6 +676,8 @@ def predict_coverage(twin, leaf_id: int, motion: LeafMotion | None, T_cam_plant,
             scale = coverage * leaf_area / a_px
             px_area *= scale
             leaf_px *= scale
+            if alone is not None:
+                alone.leaf_pixel_area[:] *= scale
             if abs(scale - 1) > 0.15:
                 notes.append(f"pixel areas scaled by {scale:.2f} to the sampled visible area "
                              "(grazing view or a leaf a few pixels wide)")
@@ -658,6 +686,7 @@ def predict_coverage(twin, leaf_id: int, motion: LeafMotion | None, T_cam_plant,
                              in_image=float(w[inside].sum() / leaf_area),
                              leaf_pixel_area=leaf_px, change_mask=change, tool_mask=tool_px,
                              px_per_m=px_per_m, motion=motion, notes=notes)
+    out.alone = alone
     if masks and rest:  # the leaf at rest: what the before image shows, what a slip leaves
         r = out if T_leaf is None else predict_coverage(
             twin, leaf_id, None, T_cam_plant, intrinsics, side, spacing=spacing, rest=False)
@@ -701,17 +730,43 @@ def _cast_ids(scene: _Scene, box, T_cam_plant: np.ndarray, intr: CameraIntrinsic
     return ids
 
 
+def _widened(box, margin: int, intr: CameraIntrinsics):
+    """Pixel box ``box`` grown by ``margin`` on every side, within the image."""
+    if box is None:
+        return None
+    u0, v0, u1, v1 = box
+    return (max(u0 - margin, 0), max(v0 - margin, 0), min(u1 + margin, int(intr.width)),
+            min(v1 + margin, int(intr.height)))
+
+
+def _cast_depth(scene: _Scene, box, T_cam_plant: np.ndarray, intr: CameraIntrinsics
+                ) -> np.ndarray:
+    """Distance along each pixel's ray in ``box`` to the first hit (inf: none, or outside)."""
+    depth = np.full((int(intr.height), int(intr.width)), np.inf)
+    if box is None:
+        return depth
+    u0, v0, u1, v1 = box
+    rays, _, _ = _lens(_dist_key(intr))
+    R_pc = T_cam_plant[:3, :3].T
+    d = rays[v0:v1, u0:u1].reshape(-1, 3).astype(np.float64) @ R_pc.T
+    _, t = scene.cast(-R_pc @ T_cam_plant[:3, 3], d)
+    depth[v0:v1, u0:u1] = t.reshape(v1 - v0, u1 - u0)
+    return depth
+
+
 def _render_leaf(scene: _Scene, leaf_id: int, V: np.ndarray, n_top: np.ndarray,
-                 T_cam_plant: np.ndarray, intr: CameraIntrinsics, side: str):
+                 T_cam_plant: np.ndarray, intr: CameraIntrinsics, side: str,
+                 depth: bool = False):
     """Per-pixel cast over the leaf's image box: (leaf mask, hidden-side mask, m² of leaf
-    surface per leaf pixel)."""
+    surface per leaf pixel[, distance along the ray to the leaf, inf elsewhere])."""
     H, W_ = int(intr.height), int(intr.width)
     leaf_mask = np.zeros((H, W_), bool)
     vis = np.zeros((H, W_), bool)
     area = np.zeros((H, W_), np.float64)
+    dist = np.full((H, W_), np.inf)
     box = _box(V, T_cam_plant, intr)
     if box is None:
-        return leaf_mask, vis, area
+        return (leaf_mask, vis, area, dist) if depth else (leaf_mask, vis, area)
     u0, v0, u1, v1 = box
     rays, omega, _ = _lens(_dist_key(intr))
     R_pc = T_cam_plant[:3, :3].T
@@ -734,7 +789,10 @@ def _render_leaf(scene: _Scene, leaf_id: int, V: np.ndarray, n_top: np.ndarray,
     sel[k[hidden]] = True
     vis[v0:v1, u0:u1] = sel.reshape(v1 - v0, u1 - u0)
     area[v0:v1, u0:u1] = a.reshape(v1 - v0, u1 - u0)
-    return leaf_mask, vis, area
+    if not depth:
+        return leaf_mask, vis, area
+    dist[v0:v1, u0:u1] = np.where(on_leaf, t, np.inf).reshape(v1 - v0, u1 - u0)
+    return leaf_mask, vis, area, dist
 
 
 def _first_triangle(scene: _Scene, cid: int) -> int:

@@ -283,18 +283,44 @@ def _shifted(p: CoveragePrediction, dx: int, dy: int) -> CoveragePrediction:
         leaf_pixel_area=_shift(p.leaf_pixel_area, dx, dy),
         change_mask=_shift(p.change_mask, dx, dy),
         rest_leaf_mask=_shift(p.rest_leaf_mask, dx, dy),
-        rest_visible_mask=_shift(p.rest_visible_mask, dx, dy))  # the tool: the arm's
+        rest_visible_mask=_shift(p.rest_visible_mask, dx, dy),  # the tool: the arm's
+        alone=None if p.alone is None else dataclasses.replace(
+            p.alone, leaf_mask=_shift(p.alone.leaf_mask, dx, dy),
+            visible_mask=_shift(p.alone.visible_mask, dx, dy),
+            leaf_pixel_area=_shift(p.alone.leaf_pixel_area, dx, dy),
+            depth=_shift(p.alone.depth, dx, dy)))
 
 
 def _shifted_leaf(p: CoveragePrediction, dx: int, dy: int) -> CoveragePrediction:
     """The moved leaf's images (not the leaf at rest, not the rest of the change) moved by
-    (dx, dy): what an error in the hinge's place does (the leaf turns about another point)."""
+    (dx, dy): what an error in the hinge's place does (the leaf turns about another point).
+    The tool and the neighbours stay: the leaf is moved as the twin renders it alone, then
+    they hide what lands behind them (bench, pepper-3 leaf 104: at the fitted turn the twin's
+    leaf was 87 % hidden where the twin put it, the leaf in the image lay 45 px away in full
+    view; measured 0.00, true 0.89)."""
     if dx == 0 and dy == 0:
         return p
-    return dataclasses.replace(
-        p, visible_mask=_shift(p.visible_mask, dx, dy), leaf_mask=_shift(p.leaf_mask, dx, dy),
-        pixel_area=_shift(p.pixel_area, dx, dy),
-        leaf_pixel_area=_shift(p.leaf_pixel_area, dx, dy))
+    u = p.alone
+    if u is None:
+        return dataclasses.replace(
+            p, visible_mask=_shift(p.visible_mask, dx, dy),
+            leaf_mask=_shift(p.leaf_mask, dx, dy), pixel_area=_shift(p.pixel_area, dx, dy),
+            leaf_pixel_area=_shift(p.leaf_pixel_area, dx, dy))
+    leaf = _moved_leaf_part(p, dx, dy)
+    vis = _shift(u.visible_mask, dx, dy) & leaf
+    area = np.where(leaf, _shift(u.leaf_pixel_area, dx, dy), 0.0)
+    return dataclasses.replace(p, visible_mask=vis, leaf_mask=leaf,
+                               pixel_area=np.where(vis, area, 0.0), leaf_pixel_area=area)
+
+
+def _moved_leaf_part(p: CoveragePrediction, dx: int = 0, dy: int = 0) -> np.ndarray:
+    """The moved leaf's pixels moved by (dx, dy) (a hinge error): the leaf rendered alone,
+    less where anything else — the tool, the neighbours, which stay — is nearer the camera
+    (see :func:`_shifted_leaf`)."""
+    u = p.alone
+    if u is None:
+        return _shift(p.change_mask & p.leaf_mask, dx, dy)
+    return _shift(u.leaf_mask, dx, dy) & ~(u.occluder_depth < _shift(u.depth, dx, dy))
 
 
 def _fit_turn(pred: CoveragePrediction, changed: np.ndarray, rest: np.ndarray,
@@ -321,8 +347,8 @@ def _fit_turn(pred: CoveragePrediction, changed: np.ndarray, rest: np.ndarray,
         if p.change_mask is None:
             m = _shift(p.leaf_mask | rest, dx, dy)
         else:  # the moved leaf's part of the change moves with the hinge error too
-            m = _shift(p.change_mask & ~p.leaf_mask, dx, dy) | _shift(
-                p.change_mask & p.leaf_mask, dx + hx, dy + hy)
+            m = _shift(p.change_mask & ~p.leaf_mask, dx, dy) | _moved_leaf_part(
+                p, dx + hx, dy + hy)
         m &= roi & ~near_tool  # the tool stays where the arm put it
         return float((m & obs).sum() / max((m | obs).sum(), 1))
 

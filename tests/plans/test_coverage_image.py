@@ -204,3 +204,27 @@ def test_pixels_off_the_twins_leaf_take_its_typical_area_not_its_outlines(scene)
     assert off.sum() > 100
     assert np.all(got[off[real]] == pytest.approx(1.0e-6))
     assert got[(real & L & ~outline)[real]] == pytest.approx(1.0e-6)  # the twin's own there
+
+
+def test_the_moved_leaf_is_found_where_the_tool_does_not_hide_it(scene):
+    """The twin's hinge 2 cm above the true one, and the tool in front of where the twin puts
+    the revealed side but not of where the real leaf lands: the measurement moves the leaf as
+    the twin renders it alone and lets the tool hide only what lands behind it (before, what
+    the tool hid of the twin's leaf stayed hidden however the leaf was moved: the bench's
+    pepper-3 leaf 104 measured 0.29 where the truth was 0.81)."""
+    tw, lf = scene
+    rng = np.random.default_rng(8)
+    x = np.array([1.0, 0, 0])
+    z = 0.2 - 0.2 * (286 - INTR.cy) / INTR.fy  # the row of the twin's revealed side's top
+    rod = [(np.array([-0.1, -0.3, z]), np.array([0.1, -0.3, z]), 0.006)]
+    pred = predict_coverage(tw, 10, LeafMotion(lf.base, x, np.radians(140)), cam_pose(), INTR,
+                            "underside", tool_parts_W=rod)
+    real = predict_coverage(tw, 10, LeafMotion(lf.base - [0, 0, 0.02], x, np.radians(140)),
+                            cam_pose(), INTR, "underside", tool_parts_W=rod)
+    assert pred.coverage < 0.6 * real.coverage  # half the twin's revealed side behind it
+    before = paint(real, rng, at_rest=True)
+    after = paint(real, rng, extra=(real.tool_mask, DARK))
+    got = measure_coverage(after, pred, image_before=before)
+    assert got.coverage == pytest.approx(real.coverage, abs=0.05)
+    iou = (got.mask & real.visible_mask).sum() / (got.mask | real.visible_mask).sum()
+    assert iou > 0.8
