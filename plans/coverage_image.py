@@ -203,14 +203,19 @@ def measure_coverage(image_rgb: np.ndarray, prediction: CoveragePrediction, *,
     hid = _pick(f_after, _erode(pred.visible_mask, 2) & _erode(cand, 2), rng)
     if len(hid) < MIN_SAMPLES and f_before is not None:
         # the twin shows (almost) none of the hidden side, yet the leaf moved: colours new on
-        # the moved leaf, unlike its known side, are the hidden one
-        novel = _novel(f_after, _erode(pred.leaf_mask, 1) & cand, vis_s, rng)
+        # the moved leaf, unlike its known side and the tool's, are the hidden one (bench,
+        # croton leaf 102: the ring and handle hid all of it; the tool's edges, where the
+        # twin's tool is a pixel off, measured 0.93)
+        known = np.concatenate([vis_s, _pick(f_after, tool_only, rng)])
+        novel = _novel(f_after, _erode(pred.leaf_mask, 1) & cand, known, rng)
         notes.append(f"{len(hid)} px show the hidden side where it was predicted; "
                      f"{len(novel)} new colours on the moved leaf taken for it")
         hid = np.concatenate([hid, novel])
     if len(hid) < MIN_SAMPLES:
         return MeasuredCoverage(0.0, np.zeros(shape, bool),
-                                notes + ["the hidden side shows nowhere near the leaf"])
+                                notes + ["the hidden side shows nowhere near the leaf"],
+                                fitted_angle=None if pred.motion is None
+                                else float(pred.motion.angle))
     # the hidden side can only be where the (fitted) leaf is, a few pixels either way; in a ring
     # around it only where the image changed (the leaf moved in) and no pushed neighbour went
     core = roi & _dilate(pred.leaf_mask, SLACK_PX)

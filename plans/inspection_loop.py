@@ -16,6 +16,7 @@ error goes up to the caller with the leaf's outcome set to "stopped".
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +31,7 @@ from plans.inspection_policy import (
     choose,
     motion_for,
     rest_contact_of,
+    with_fitted_hinge,
 )
 from plans.plan_file import plan_from_dict, plan_to_dict
 from plans.primitives import ToolPlacement, leaf_model
@@ -38,6 +40,8 @@ from plans.timing import time_path
 PARK_TOLERANCE = 0.01  # rad: the arm counts as parked this close to q_park (every joint)
 ANGLE_TOLERANCE = np.radians(0.5)  # the plate must land this close to the planned θ
 PRESS = ("lift", "push")
+HINGE_REACH = 0.05  # m: a hinge is fitted up to this far beyond the twin's petiole start
+HINGE_STEP = 0.005  # m: along that line, in these steps
 RELEASE = ("lower", "release")
 
 
@@ -76,13 +80,14 @@ class LeafInspection:
         self._min_beta = 0.0
         self._hinge = 0  # hinge hypothesis planned under
         self._slips = 0  # slips under it so far
+        self._fitted_hinge: np.ndarray | None = None  # fitted to an attempt (_refit_hinge)
 
     # ---- planning --------------------------------------------------------------------------
     def choose(self) -> InspectionChoice | Skip:
         t0 = time.perf_counter()
         r = choose(self.ctx, self.leaf_id, self.mode, exclude=frozenset(self.tried),
                    min_beta=self._min_beta, prefer=self._prefer, hinge=self._hinge,
-                   avoid=frozenset(self._avoid))
+                   avoid=frozenset(self._avoid), fitted_hinge=self._fitted_hinge)
         if isinstance(r, Skip):
             self.skip, self.choice = r, None
             if not self.history:
@@ -109,20 +114,12 @@ class LeafInspection:
             from plans.coverage import ring_tool_parts
         except ImportError:
             ring_tool_parts = None
-        press = next(s for s in ch.plan.segments if s.name in PRESS)
-        T_plant_world = np.linalg.inv(ctx.T_world_plant(ch.params.theta))
-        Q = press.trajectory.positions
-        T_plant_tcp = T_plant_world @ ctx.robot.fk(Q[-1])
-        path = [T_plant_world @ ctx.robot.fk(q)  # the press, ~24 poses (leaf_rest fills in)
-                for q in Q[:-1][::max(1, len(Q) // 24)]]
-        leaf = leaf_model(ctx.twin, self.leaf_id).with_hinge(ch.candidate.hinge)
+        T_plant_tcp, T_start, path = self._press_poses()
+        leaf = self._leaf().with_hinge(ch.candidate.hinge)
         kw = {}
         if ring_tool_parts is not None:
             kw["tool_parts_W"] = ring_tool_parts(T_plant_tcp)
         # the leaf resting against the held tool (plans.leaf_rest), else turned by β
-        approach = next((s for s in ch.plan.segments if s.name == "approach"), None)
-        T_start = None if approach is None else T_plant_world @ ctx.robot.fk(
-            approach.trajectory.positions[0])
         rc = rest_contact_of(ctx, leaf, ch.candidate, ch.params.placement.side, T_plant_tcp,
                              T_start, path)
         turn = ch.rest_turn = None if rc is None else rc.turn
@@ -130,6 +127,68 @@ class LeafInspection:
             ctx, leaf, ch.params.beta if turn is None else turn),
             ctx.T_cam_plant(ch.params.theta), ctx.intrinsics, ch.side, **kw)
         ch.predicted_coverage = float(ch.prediction.coverage)
+
+    def _leaf(self):
+        """The twin's leaf model, with the hinge fitted to an earlier attempt (if any) as its
+        last hypothesis."""
+        return with_fitted_hinge(leaf_model(self.ctx.twin, self.leaf_id), self._fitted_hinge)
+
+    def _press_poses(self):
+        """The chosen plan's tool in W: (its pose at the press's end, at the stand-off on the
+        way in or None, ~24 poses along the press before the end)."""
+        ch, ctx = self.choice, self.ctx
+        press = next(s for s in ch.plan.segments if s.name in PRESS)
+        T_plant_world = np.linalg.inv(ctx.T_world_plant(ch.params.theta))
+        Q = press.trajectory.positions
+        path = [T_plant_world @ ctx.robot.fk(q) for q in Q[:-1][::max(1, len(Q) // 24)]]
+        approach = next((s for s in ch.plan.segments if s.name == "approach"), None)
+        T_start = None if approach is None else T_plant_world @ ctx.robot.fk(
+            approach.trajectory.positions[0])
+        return T_plant_world @ ctx.robot.fk(Q[-1]), T_start, path
+
+    def _refit_hinge(self) -> bool:
+        """After an attempt whose turn the image fitted: the hinge, along the line from the
+        twin's blade base through its petiole's start (and up to ``HINGE_REACH`` beyond), at
+        which the leaf would rest on the executed press at the fitted turn — planned under
+        next when it explains that turn better than the hinge the attempt was planned under.
+
+        Why: the twin's hinge (its petiole's start) lies nearer the blade than the true
+        attachment (bench, 7cef336: the resting turn 14° from the true one on average, mostly
+        too far; the fitted turn 6°), so a retry priced about it expects the leaf to turn
+        further than it will (croton leaf 102: −47° predicted, −27° true, the tool hiding all
+        of the hidden side there)."""
+        ch, h = self.choice, self.history[-1] if self.history else {}
+        fit = h.get("fitted_turn_deg")
+        if ch is None or fit is None or ch.rest_turn is None:
+            return False
+        fit = np.radians(float(fit))
+        leaf = self._leaf()
+        n_twin = len(leaf.hinges) - (self._fitted_hinge is not None)
+        base, start = np.asarray(leaf.hinges[n_twin - 1]), np.asarray(leaf.hinges[0])
+        u = start - base
+        if np.linalg.norm(u) < 0.005:  # no petiole: back along the blade's axis
+            u = -np.asarray(leaf.axis, float) * 0.005
+        reach = np.linalg.norm(u) + HINGE_REACH
+        u = u / np.linalg.norm(u)
+        T_tcp, T_start, path = self._press_poses()
+        side = ch.params.placement.side
+
+        def error(point) -> float:
+            rc = rest_contact_of(self.ctx, replace(leaf, hinge=np.asarray(point, float)),
+                                 ch.candidate, side, T_tcp, T_start, path)
+            return np.inf if rc is None or rc.turn is None else abs(rc.turn - fit)
+
+        now = abs(ch.rest_turn - fit)
+        best, point = min((error(base + s * u), tuple(base + s * u))
+                          for s in np.arange(0.0, reach + 1e-9, HINGE_STEP))
+        if best < min(now - np.radians(3), np.radians(6)):
+            self._fitted_hinge = np.asarray(point)
+            self._hinge, self._slips = n_twin, 0
+            h["refitted_hinge"] = {"point": [round(float(x), 4) for x in point],
+                                   "turn_error_deg": [round(float(np.degrees(now)), 1),
+                                                      round(float(np.degrees(best)), 1)]}
+            return True
+        return False
 
     def _require(self, *done: str) -> InspectionChoice:
         if self.choice is None:
@@ -252,7 +311,9 @@ class LeafInspection:
             return False
         ch = self.choice
         rest = getattr(ch.prediction, "rest_coverage", float("nan")) if ch else float("nan")
-        if ch is not None and c >= ch.predicted_coverage - 0.15:
+        if self._refit_hinge():  # the leaf turned, about another hinge: replan about it
+            self._min_beta, self._prefer = 0.0, {}
+        elif ch is not None and c >= ch.predicted_coverage - 0.15:
             self._min_beta = abs(ch.params.beta) + np.radians(5)  # it moved, but not enough
         else:  # it did not do what the twin said: avoid the same θ and placement
             self._prefer = {}
@@ -302,7 +363,8 @@ class LeafInspection:
              "attempts": self.attempts, "outcome": self.outcome, "history": self.history,
              "tried": [list(k) for k in self.tried], "done_segments": self.done_segments,
              "angle_rad": self.angle, "min_beta_rad": self._min_beta, "hinge": self._hinge,
-             "slips": self._slips,
+             "slips": self._slips, "fitted_hinge": None if self._fitted_hinge is None
+             else [float(x) for x in self._fitted_hinge],
              "avoid": [[th, pl.to_json()] for th, pl in sorted(
                  self._avoid, key=lambda a: (a[0], str(a[1])))],
              "skip": None if self.skip is None else {"reason": self.skip.reason,
@@ -325,6 +387,8 @@ class LeafInspection:
         li.done_segments = list(d["done_segments"])
         li.angle, li._min_beta = d.get("angle_rad"), float(d.get("min_beta_rad", 0.0))
         li._hinge, li._slips = int(d.get("hinge", 0)), int(d.get("slips", 0))
+        if d.get("fitted_hinge") is not None:
+            li._fitted_hinge = np.asarray(d["fitted_hinge"], float)
         li._avoid = {(float(th), ToolPlacement.from_json(pl)) for th, pl in d.get("avoid", [])}
         if d.get("skip"):
             li.skip = Skip(li.leaf_id, d["skip"]["reason"], d["skip"].get("details", {}))

@@ -315,9 +315,9 @@ class InspectionContext:
         self._angle = None
         self.reach_caches: dict = {}  # (leaf id, θ) → plans.primitives.ReachCache
         self.ranked: dict = {}  # (leaf id, θ, side [, kind, hinge]) → ranked placements
-        self.views: dict = {}  # (leaf id, θ, β, hinge) → ToolView
-        self.overshot: dict = {}  # (leaf id, θ, β, hinge) → coverage predicted at the turn
-        self.at_turn: dict = {}  # (leaf id, θ, turn, hinge) → coverage predicted there
+        self.views: dict = {}  # (leaf id, θ, β, hinge point) → ToolView
+        self.overshot: dict = {}  # (leaf id, θ, β, hinge point) → coverage predicted there
+        self.at_turn: dict = {}  # (leaf id, θ, turn, hinge point) → coverage predicted there
         if self.predict is None or self.motion is None:
             try:
                 from plans import coverage
@@ -494,10 +494,16 @@ class _Priced:
         return float(self.free[0][2])
 
 
+def _hinge_key(leaf: LeafModel) -> tuple:
+    """The predictions' cache key for the hinge they turn the leaf about: its place, not its
+    index (a hinge fitted to an attempt's image takes the next index whatever its place)."""
+    return tuple(np.round(np.asarray(leaf.hinge, float), 6))
+
+
 def _tool_view(ctx: InspectionContext, leaf: LeafModel, c: Candidate,
                beta: float | None = None) -> ToolView:
     beta = c.beta if beta is None else beta
-    key = (leaf.leaf_id, round(c.theta, 6), round(beta, 6), c.hinge)
+    key = (leaf.leaf_id, round(c.theta, 6), round(beta, 6), _hinge_key(leaf))
     if key not in ctx.views:
         ctx.views[key] = ToolView(ctx.twin, leaf.leaf_id, motion_for(ctx, leaf, beta),
                                   ctx.T_cam_plant(c.theta), c.side,
@@ -512,7 +518,7 @@ def _overshot(ctx: InspectionContext, leaf: LeafModel, c: Candidate):
     if not f > 1.0:
         return None
     beta = f * c.beta
-    key = (leaf.leaf_id, round(c.theta, 6), round(beta, 6), c.hinge)
+    key = (leaf.leaf_id, round(c.theta, 6), round(beta, 6), _hinge_key(leaf))
     if key not in ctx.overshot:
         ctx.overshot[key] = float(predict(ctx, leaf, c.theta, beta, c.side).coverage)
     return _tool_view(ctx, leaf, c, beta), ctx.overshot[key]
@@ -553,11 +559,18 @@ def held_at_rest(ctx: InspectionContext, leaf: LeafModel, c: Candidate, turn: fl
     pricing in :func:`choose` relies on."""
     step = np.radians(ctx.settings.rest_step_deg)
     a = float(np.round(turn / step) * step)
-    key = (leaf.leaf_id, round(c.theta, 6), round(a, 6), c.hinge)
+    key = (leaf.leaf_id, round(c.theta, 6), round(a, 6), _hinge_key(leaf))
     if key not in ctx.at_turn:
         ctx.at_turn[key] = float(predict(ctx, leaf, c.theta, a, c.side).coverage)
     seen = ctx.at_turn[key] * (1.0 - _tool_view(ctx, leaf, c, a).hidden_share(T_plant_tcp))
     return min(seen, c.predicted)
+
+
+def with_fitted_hinge(leaf: LeafModel, point) -> LeafModel:
+    """``leaf`` with hinge ``point`` (None: none) as its last hypothesis."""
+    if point is None:
+        return leaf
+    return replace(leaf, hinges=tuple(leaf.hinges) + (np.asarray(point, float),))
 
 
 def st_min_predicted(ctx: InspectionContext) -> float:
@@ -566,15 +579,17 @@ def st_min_predicted(ctx: InspectionContext) -> float:
 
 def choose(ctx: InspectionContext, leaf_id: int, mode: str = "auto", *,
            exclude=frozenset(), min_beta: float = 0.0, prefer: dict | None = None,
-           hinge: int = 0, avoid=frozenset()) -> InspectionChoice | Skip:
+           hinge: int = 0, avoid=frozenset(), fitted_hinge=None) -> InspectionChoice | Skip:
     """Best predicted candidate that plans collision-free, or Skip(reason).  ``hinge``: the
     hinge hypothesis to plan under (a retry moves on when the leaf did not turn as predicted);
-    ``avoid``: (round(θ, 6), ToolPlacement) pairs not to use again (the leaf slipped off)."""
+    ``fitted_hinge``: a hinge point fitted to an earlier attempt, the last hypothesis
+    (:func:`with_fitted_hinge`); ``avoid``: (round(θ, 6), ToolPlacement) pairs not to use
+    again (the leaf slipped off)."""
     if mode not in MODES:
         raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
     t0, c0 = time.perf_counter(), time.process_time()
     try:
-        leaf = leaf_model(ctx.twin, leaf_id)
+        leaf = with_fitted_hinge(leaf_model(ctx.twin, leaf_id), fitted_hinge)
         if hinge >= max(len(leaf.hinges), 1):
             return Skip(int(leaf_id), "no hinge hypothesis left to try")
         leaf = leaf.with_hinge(hinge)

@@ -22,6 +22,7 @@ from plans.inspection_policy import InspectionContext, PolicySettings, Skip
 class Measured:
     coverage: float
     notes: tuple = ()
+    fitted_angle: float | None = None
 
 
 class FakeDevices:
@@ -155,3 +156,39 @@ def test_one_attempt_means_no_retry(ctx_factory, home):
     assert out["outcome"] == "below_threshold" and len(out["history"]) == 1
     with pytest.raises(ValueError):
         LeafInspection(ctx, 4, threshold=0.0)
+
+
+@pytest.mark.slow
+def test_a_turn_fitted_to_the_image_moves_the_hinge_planned_under_next(ctx_factory, home):
+    """The image shows the leaf turned as if hinged 2 cm beyond the twin's petiole start (the
+    twin's hinge lies nearer the blade than the true attachment): the retry is planned about
+    the hinge, on the line from the blade base through the petiole start, at which the leaf
+    would rest on the executed press at that turn."""
+    from plans.inspection_loop import HINGE_STEP
+    from plans.inspection_policy import rest_contact_of
+
+    ctx = ctx_factory([0.2, 0.9])
+    li = LeafInspection(ctx, 4, "auto", threshold=0.75, attempts=3)
+    dev = FakeDevices(home)
+    li.choose()
+    for step in (li.align, li.position, li.manipulate):
+        step(dev, "turntable" if step == li.align else "arm")
+    leaf = P.leaf_model(ctx.twin, 4)
+    base, start = leaf.hinges[-1], leaf.hinges[0]
+    u = (start - base) / np.linalg.norm(start - base)
+    true_hinge = start + 0.02 * u
+    ch = li.choice
+    T_tcp, T_start, path = li._press_poses()
+    turn = rest_contact_of(ctx, dataclasses.replace(leaf, hinge=true_hinge), ch.candidate,
+                           ch.params.placement.side, T_tcp, T_start, path).turn
+    assert abs(turn - ch.rest_turn) > np.radians(4)  # the twin's hinge explains it badly
+    ctx.measure = lambda img, pred, **k: dataclasses.replace(Measured(0.2), fitted_angle=turn)
+    li.capture(dev, "camera")
+    li.retract(dev, "arm")
+    assert li.adjust(0.2)
+    assert li._hinge == len(leaf.hinges) and li.choice.candidate.hinge == len(leaf.hinges)
+    assert np.linalg.norm(li._fitted_hinge - true_hinge) <= 2 * HINGE_STEP
+    refit = li.history[0]["refitted_hinge"]
+    assert refit["turn_error_deg"][1] < refit["turn_error_deg"][0]
+    back = LeafInspection.from_json(ctx, json.loads(json.dumps(li.to_json(), default=float)))
+    np.testing.assert_allclose(back._fitted_hinge, li._fitted_hinge)
