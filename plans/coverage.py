@@ -714,6 +714,18 @@ def _box(points: np.ndarray, T_cam_plant: np.ndarray, intr: CameraIntrinsics):
     return int(u0), int(v0), int(u1), int(v1)
 
 
+def _cast_box(scene: _Scene, box, T_cam_plant: np.ndarray, intr: CameraIntrinsics
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """One ray per pixel of ``box`` (u0, v0, u1, v1): first triangle hit (−1 none) and its
+    distance along the ray (inf none), each (v1 − v0, u1 − u0)."""
+    u0, v0, u1, v1 = box
+    rays, _, _ = _lens(_dist_key(intr))
+    R_pc = T_cam_plant[:3, :3].T
+    d = rays[v0:v1, u0:u1].reshape(-1, 3).astype(np.float64) @ R_pc.T
+    prim, t = scene.cast(-R_pc @ T_cam_plant[:3, 3], d)
+    return prim.reshape(v1 - v0, u1 - u0), t.reshape(v1 - v0, u1 - u0)
+
+
 def _cast_ids(scene: _Scene, box, T_cam_plant: np.ndarray, intr: CameraIntrinsics
               ) -> np.ndarray:
     """Component id per pixel in ``box`` (0 nothing), −2 outside it."""
@@ -721,12 +733,8 @@ def _cast_ids(scene: _Scene, box, T_cam_plant: np.ndarray, intr: CameraIntrinsic
     if box is None:
         return ids
     u0, v0, u1, v1 = box
-    rays, _, _ = _lens(_dist_key(intr))
-    R_pc = T_cam_plant[:3, :3].T
-    d = rays[v0:v1, u0:u1].reshape(-1, 3).astype(np.float64) @ R_pc.T
-    prim, _ = scene.cast(-R_pc @ T_cam_plant[:3, 3], d)
-    sub = np.where(prim >= 0, scene.tri_id[np.maximum(prim, 0)], 0)
-    ids[v0:v1, u0:u1] = sub.reshape(v1 - v0, u1 - u0)
+    prim, _ = _cast_box(scene, box, T_cam_plant, intr)
+    ids[v0:v1, u0:u1] = np.where(prim >= 0, scene.tri_id[np.maximum(prim, 0)], 0)
     return ids
 
 
@@ -743,14 +751,9 @@ def _cast_depth(scene: _Scene, box, T_cam_plant: np.ndarray, intr: CameraIntrins
                 ) -> np.ndarray:
     """Distance along each pixel's ray in ``box`` to the first hit (inf: none, or outside)."""
     depth = np.full((int(intr.height), int(intr.width)), np.inf)
-    if box is None:
-        return depth
-    u0, v0, u1, v1 = box
-    rays, _, _ = _lens(_dist_key(intr))
-    R_pc = T_cam_plant[:3, :3].T
-    d = rays[v0:v1, u0:u1].reshape(-1, 3).astype(np.float64) @ R_pc.T
-    _, t = scene.cast(-R_pc @ T_cam_plant[:3, 3], d)
-    depth[v0:v1, u0:u1] = t.reshape(v1 - v0, u1 - u0)
+    if box is not None:
+        u0, v0, u1, v1 = box
+        depth[v0:v1, u0:u1] = _cast_box(scene, box, T_cam_plant, intr)[1]
     return depth
 
 
