@@ -297,9 +297,10 @@ class LeafInspection:
 
     def adjust(self, measured: float | dict) -> bool:
         """Pick the next π after an attempt measured ``measured``; False when the leaf is done
-        (observed, or nothing left to try).  Too little coverage with the leaf moving as
-        predicted → a bigger lift next; much less than predicted (a slip, a neighbour in the
-        way) → another θ/φ/placement first."""
+        (observed, or nothing left to try).  A turn the image fitted that another hinge
+        explains better → replan about that hinge (:meth:`_refit_hinge`); else too little
+        coverage with the leaf moving as predicted → a bigger lift next; much less than
+        predicted (a slip, a neighbour in the way) → another θ/φ/placement first."""
         c = float(measured["measured_coverage"] if isinstance(measured, dict) else measured)
         if self.history:
             self.history[-1]["measured_coverage"] = c

@@ -21,8 +21,12 @@ its lever is short and the tube's last millimetres turn it further.
 Model (the rigid hinged leaf of the prediction, quasi-static): the blade is the twin's points as
 a height field over the blade plane (4 mm cells, holes filled); the tool is its tube's centre
 line (64 points, clearance the tube radius) and the handle's axis (clearance its radius).  The
-leaf's turn δ is the smallest in the pushed direction (0 first) at which every tool point over
-the blade's outline is on the tool's side of it, clear by its radius.  The points then bearing
+leaf is followed along the press, as the simulator's mechanics does: at each tool pose (3 mm of
+tool motion apart) its turn δ moves on in the pushed direction until every tool point over the
+blade's outline is on the tool's side of it, clear by its radius, or — where the tool lets it —
+back toward rest until the tool stops it; the last one is bisected.  (Searched from rest alone,
+a tool that had carried the blade past where its outline lies at rest found it free: turn 0;
+bench, alocasia leaf 102: 0.00 predicted and measured, 0.95 true.)  The points then bearing
 on the blade tell whether the tool holds it there (:class:`RestingContact`): the inspection
 policy plans poses that hold it first — ring_support judges the ring at rest only, and a blade
 that turns and slides along the ring can end up borne by its tip or one edge, where it slips.
