@@ -28,8 +28,8 @@ from drivers.interfaces import CameraIntrinsics
 from plans.plant_obstacles import leaf_surface_mesh
 
 SIDES = ("underside", "top")
-ALONE_MARGIN_PX = 112  # LeafAlone's occluders reach this far round the leaf: the measurement
-# moves it up to ~90 px for the hinge's error and 15 px for the registration's
+TOOL_MARGIN_PX = 112  # LeafWithoutTool's tool depth reaches this far round the leaf: the
+# measurement moves it up to ~90 px for the hinge's error and 15 px for the registration's
 TOOL_ID = -1  # occluder id of the tool (and anything else passed in tool_parts_W)
 PETIOLE_REACH = 0.02  # m: a stem chain ending this close to a blade base is its petiole
 SELF_TOL = 1.5e-3  # m: a hit this close before a sample is the sample's own surface
@@ -478,17 +478,18 @@ def _check_pose(T: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class LeafAlone:
-    """The target leaf rendered alone, each pixel with its depth, and the depth of everything
-    else (other components, the tool) over the leaf's image box widened by ``ALONE_MARGIN_PX``:
-    what the measurement needs to move the leaf in the image (by the hinge's error) and
-    occlude it again where it lands."""
+class LeafWithoutTool:
+    """The target leaf rendered as if the tool were not there (every other occluder kept),
+    each pixel with its depth, and the tool's depth per pixel over the leaf's image box widened
+    by ``TOOL_MARGIN_PX``: what the measurement needs to move the leaf in the image (by the
+    hinge's error) and let the tool, which the arm placed and which does not move with it,
+    hide what lands behind it."""
 
     leaf_mask: np.ndarray  # (H, W) bool
     visible_mask: np.ndarray  # (H, W) bool, its hidden side
     leaf_pixel_area: np.ndarray  # (H, W) m² of leaf surface per pixel
     depth: np.ndarray  # (H, W) m along the ray to the leaf, inf elsewhere
-    occluder_depth: np.ndarray  # (H, W) m along the ray to anything else, inf elsewhere
+    tool_depth: np.ndarray  # (H, W) m along the ray to the tool, inf elsewhere
 
 
 @dataclass
@@ -514,10 +515,10 @@ class CoveragePrediction:
     # the measurement must not take the tool's arrival for the leaf's change
     tool_mask: np.ndarray | None = None
     px_per_m: float = float("nan")  # image scale at the leaf: f / its depth (masks=True)
-    # the moved leaf alone, with depths (masks=True with a motion): the measurement moves the
-    # leaf by the hinge's error, and what hid the twin's leaf where the twin put it is no guide
-    # to what hides it where it lands (the tool, which the arm placed, and the neighbours stay)
-    alone: LeafAlone | None = None
+    # the moved leaf without the tool, with depths (masks=True with a motion and tool parts):
+    # the measurement moves the leaf by the hinge's error, and what the tool hid of the twin's
+    # leaf where the twin put it is no guide to what it hides where the leaf lands
+    untooled: LeafWithoutTool | None = None
     motion: LeafMotion | None = None
     notes: list[str] = field(default_factory=list)
     # the same prediction for the leaf turned by another angle about the same hinge (masks on,
@@ -643,7 +644,7 @@ def predict_coverage(twin, leaf_id: int, motion: LeafMotion | None, T_cam_plant,
     leaf_mask = np.zeros((H, W_), bool)
     px_area = np.zeros((H, W_), np.float64)
     notes = []
-    leaf_px = change = tool_px = alone = None
+    leaf_px = change = tool_px = untooled = None
     px_per_m = float("nan")
     if masks:
         z = (V @ T_cam_plant[:3, :3].T + T_cam_plant[:3, 3])[:, 2]
@@ -662,12 +663,13 @@ def predict_coverage(twin, leaf_id: int, motion: LeafMotion | None, T_cam_plant,
         if Vt:  # the tool where nothing is in front of it (one ray per pixel of its box)
             tool_px = _cast_ids(scene, _box(np.concatenate(Vt), T_cam_plant, intrinsics),
                                 T_cam_plant, intrinsics) == TOOL_ID
-        if T_leaf is not None:
-            lm, vm, la, dep = _render_leaf(_Scene(parts[:1]), leaf_id, V, n_top, T_cam_plant,
-                                           intrinsics, side, depth=True)
-            box = _widened(_box(V, T_cam_plant, intrinsics), ALONE_MARGIN_PX, intrinsics)
-            alone = LeafAlone(lm, vm, la, dep, _cast_depth(_Scene(parts[1:]), box, T_cam_plant,
-                                                          intrinsics))
+        if T_leaf is not None and Vt:
+            lm, vm, la, dep = _render_leaf(_Scene([q for q in parts if q[0] != TOOL_ID]),
+                                           leaf_id, V, n_top, T_cam_plant, intrinsics, side,
+                                           depth=True)
+            box = _widened(_box(V, T_cam_plant, intrinsics), TOOL_MARGIN_PX, intrinsics)
+            untooled = LeafWithoutTool(lm, vm, la, dep, _cast_depth(
+                _Scene([q for q in parts if q[0] == TOOL_ID]), box, T_cam_plant, intrinsics))
         px_area = np.where(vis_mask, leaf_px, 0.0)
         a_px = float(px_area.sum())
         if a_px > 0 and coverage > 0:
@@ -676,8 +678,8 @@ def predict_coverage(twin, leaf_id: int, motion: LeafMotion | None, T_cam_plant,
             scale = coverage * leaf_area / a_px
             px_area *= scale
             leaf_px *= scale
-            if alone is not None:
-                alone.leaf_pixel_area[:] *= scale
+            if untooled is not None:
+                untooled.leaf_pixel_area[:] *= scale
             if abs(scale - 1) > 0.15:
                 notes.append(f"pixel areas scaled by {scale:.2f} to the sampled visible area "
                              "(grazing view or a leaf a few pixels wide)")
@@ -686,7 +688,7 @@ def predict_coverage(twin, leaf_id: int, motion: LeafMotion | None, T_cam_plant,
                              in_image=float(w[inside].sum() / leaf_area),
                              leaf_pixel_area=leaf_px, change_mask=change, tool_mask=tool_px,
                              px_per_m=px_per_m, motion=motion, notes=notes)
-    out.alone = alone
+    out.untooled = untooled
     if masks and rest:  # the leaf at rest: what the before image shows, what a slip leaves
         r = out if T_leaf is None else predict_coverage(
             twin, leaf_id, None, T_cam_plant, intrinsics, side, spacing=spacing, rest=False)

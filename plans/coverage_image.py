@@ -289,23 +289,25 @@ def _shifted(p: CoveragePrediction, dx: int, dy: int) -> CoveragePrediction:
         change_mask=_shift(p.change_mask, dx, dy),
         rest_leaf_mask=_shift(p.rest_leaf_mask, dx, dy),
         rest_visible_mask=_shift(p.rest_visible_mask, dx, dy),  # the tool: the arm's
-        alone=None if p.alone is None else dataclasses.replace(
-            p.alone, leaf_mask=_shift(p.alone.leaf_mask, dx, dy),
-            visible_mask=_shift(p.alone.visible_mask, dx, dy),
-            leaf_pixel_area=_shift(p.alone.leaf_pixel_area, dx, dy),
-            depth=_shift(p.alone.depth, dx, dy)))
+        untooled=None if p.untooled is None else dataclasses.replace(
+            p.untooled, leaf_mask=_shift(p.untooled.leaf_mask, dx, dy),
+            visible_mask=_shift(p.untooled.visible_mask, dx, dy),
+            leaf_pixel_area=_shift(p.untooled.leaf_pixel_area, dx, dy),
+            depth=_shift(p.untooled.depth, dx, dy)))
 
 
 def _shifted_leaf(p: CoveragePrediction, dx: int, dy: int) -> CoveragePrediction:
     """The moved leaf's images (not the leaf at rest, not the rest of the change) moved by
     (dx, dy): what an error in the hinge's place does (the leaf turns about another point).
-    The tool and the neighbours stay: the leaf is moved as the twin renders it alone, then
-    they hide what lands behind them (bench, pepper-3 leaf 104: at the fitted turn the twin's
-    leaf was 87 % hidden where the twin put it, the leaf in the image lay 45 px away in full
-    view; measured 0.00, true 0.89)."""
+    The tool stays: the leaf is moved as the twin renders it without the tool, then the tool
+    hides what lands behind it (bench, pepper-3 leaf 104, attempt 3: the twin's tool hid the
+    twin's leaf where the twin put it, the leaf in the image lay 25 px away; measured 0.29,
+    true 0.81).  The neighbours' occlusion moves with the leaf as before: rendering the leaf
+    alone and letting them hide it where it lands measured pepper-1 leaf 119 (no tool) 0.90
+    against 0.96 true, 0.94 before — an image shift is a rough stand-in for the 3D move."""
     if dx == 0 and dy == 0:
         return p
-    u = p.alone
+    u = p.untooled
     if u is None:
         return dataclasses.replace(
             p, visible_mask=_shift(p.visible_mask, dx, dy),
@@ -319,13 +321,13 @@ def _shifted_leaf(p: CoveragePrediction, dx: int, dy: int) -> CoveragePrediction
 
 
 def _moved_leaf_part(p: CoveragePrediction, dx: int = 0, dy: int = 0) -> np.ndarray:
-    """The moved leaf's pixels moved by (dx, dy) (a hinge error): the leaf rendered alone,
-    less where anything else — the tool, the neighbours, which stay — is nearer the camera
-    (see :func:`_shifted_leaf`)."""
-    u = p.alone
+    """The moved leaf's pixels moved by (dx, dy) (a hinge error): the leaf rendered without
+    the tool, less where the tool (which stays) is nearer the camera (see
+    :func:`_shifted_leaf`)."""
+    u = p.untooled
     if u is None:
         return _shift(p.change_mask & p.leaf_mask, dx, dy)
-    return _shift(u.leaf_mask, dx, dy) & ~(u.occluder_depth < _shift(u.depth, dx, dy))
+    return _shift(u.leaf_mask, dx, dy) & ~(u.tool_depth < _shift(u.depth, dx, dy))
 
 
 def _fit_turn(pred: CoveragePrediction, changed: np.ndarray, rest: np.ndarray,
