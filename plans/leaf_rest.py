@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 CELL = 0.004  # m: the blade's height-field grid
-STEP = np.radians(1.0)  # the turns tried, from rest outward
+STEP = np.radians(1.0)  # the grid the leaf's turn moves on as it follows the tool
 MAX_TURN = np.radians(90.0)
 TOL = 0.0005  # m: a tool point this deep in the blade still counts as touching it
 PATH_STEP = 0.003  # m: the most a tool point moves between two poses the leaf is followed at
@@ -60,9 +60,8 @@ def tool_points(T_tcp: np.ndarray, tool_cfg: dict | None = None, n_ring: int = 6
     ring = np.stack([rc * np.cos(k), rc * np.sin(k), 0.0 * k], 1)
     x = -np.arange(rc + rt, rc + rt + length + 1e-9, spacing)
     handle = np.stack([x, 0.0 * x, 0.0 * x], 1)
-    T = np.asarray(T_tcp, float)
-    P = np.vstack([ring, handle]) @ T[:3, :3].T + T[:3, 3]
-    return P, np.r_[np.full(len(ring), rt), np.full(len(handle), rh)]
+    return (_placed(np.vstack([ring, handle]), T_tcp),
+            np.r_[np.full(len(ring), rt), np.full(len(handle), rh)])
 
 
 def _rotate(P: np.ndarray, hinge: np.ndarray, axis: np.ndarray, angle: float) -> np.ndarray:
@@ -143,6 +142,7 @@ def resting_contact(leaf, T_tcp: np.ndarray, kind: str, *, side: str | None = No
 
 
 def _placed(P_tool: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """Tool-frame points ``P_tool`` at TCP pose ``T``."""
     T = np.asarray(T, float)
     return P_tool @ T[:3, :3].T + T[:3, 3]
 
