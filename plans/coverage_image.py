@@ -42,6 +42,8 @@ SLACK_PX = 3  # the fitted leaf's outline is good to a few pixels
 RING_PX = 8  # and to this many where the image changed (the twin's outline is not exact)
 VEIN_PX = 3  # thin lines of the other colour inside the hidden side are veins
 NOVEL_LEVEL = 12.0  # Lab units from every sample of the leaf's known side: the other side
+COLOUR_WEIGHT = 0.5  # of the new colours' overlap in the turn fit's score, beside the change's
+BESIDE_PX = 16  # what lay this near the leaf at rest is what its motion uncovers
 DEEP_PX = 8  # this deep inside the predicted hidden side a pixel counts even if it is still
 FIT_SPAN_DEG = 20.0  # the turn is searched this far either side of the planned one
 SHIFT_PX = 12  # and the image shift (registration error) this far, then a quarter of it
@@ -169,7 +171,9 @@ def measure_coverage(image_rgb: np.ndarray, prediction: CoveragePrediction, *,
                 "nothing changed near the leaf: it did not move (slipped or was never "
                 "touched); the twin's coverage at rest"])
         if pred.repredict is not None and pred.motion is not None:
-            pred, fit_note, overlap = _fit_turn(pred, changed, rest, margin_px, near_tool)
+            novel = _novel_pixels(f_after, f_before, changed & roi0, rest, rest_vis, rng)
+            pred, fit_note, overlap = _fit_turn(pred, changed, rest, margin_px, near_tool,
+                                                novel)
             notes.append(fit_note)
             left = _left_rest(changed, pred.rest_leaf_mask if pred.rest_leaf_mask is not None
                               else rest, near_tool)  # its place, moved by the fitted shift
@@ -320,6 +324,14 @@ def _shifted_leaf(p: CoveragePrediction, dx: int, dy: int) -> CoveragePrediction
                                pixel_area=np.where(vis, area, 0.0), leaf_pixel_area=area)
 
 
+def _moved_hidden_part(p: CoveragePrediction, dx: int = 0, dy: int = 0) -> np.ndarray:
+    """The moved leaf's visible hidden side moved by (dx, dy), as :func:`_shifted_leaf`
+    moves it (the tool stays and hides by depth)."""
+    if p.untooled is None:
+        return _shift(p.visible_mask, dx, dy)
+    return _shift(p.untooled.visible_mask, dx, dy) & _moved_leaf_part(p, dx, dy)
+
+
 def _moved_leaf_part(p: CoveragePrediction, dx: int = 0, dy: int = 0) -> np.ndarray:
     """The moved leaf's pixels moved by (dx, dy) (a hinge error): the leaf rendered without
     the tool, less where the tool (which stays) is nearer the camera (see
@@ -331,11 +343,18 @@ def _moved_leaf_part(p: CoveragePrediction, dx: int = 0, dy: int = 0) -> np.ndar
 
 
 def _fit_turn(pred: CoveragePrediction, changed: np.ndarray, rest: np.ndarray,
-              margin_px: int, near_tool: np.ndarray) -> tuple[CoveragePrediction, str]:
+              margin_px: int, near_tool: np.ndarray, novel: np.ndarray | None = None
+              ) -> tuple[CoveragePrediction, str, float]:
     """The prediction re-made at the turn angle, moved by the image shift (registration
     error) and its moved leaf by a further shift (hinge error), whose change (leaf and pushed
     neighbours, moved and uncovered) best covers what changed in the image: scans of the
-    angle about the planned one, of the shift, then of the hinge shift, then refined."""
+    angle about the planned one, of the shift, then of the hinge shift, then refined.
+
+    The change alone cannot tell a leaf passing edge-on from one turned past it (bench,
+    alocasia leaf 100: a 55° turn fitted as 24°, change overlap 0.75 there and 0.65 at 55°,
+    where the twin shows 0 and 3983 px of the hidden side), so where the image shows colours
+    new on the moved leaf (``novel``, see :func:`_novel_pixels`) the score adds, weighted by
+    COLOUR_WEIGHT, how well the twin's visible hidden side at that turn covers them."""
     a0 = float(pred.motion.angle)
     roi = _dilate(pred.leaf_mask | rest, 2 * margin_px)
     obs = changed & roi
@@ -349,7 +368,11 @@ def _fit_turn(pred: CoveragePrediction, changed: np.ndarray, rest: np.ndarray,
                                            rest_coverage=pred.rest_coverage)
         return cache[a]
 
-    def score(a: float, dx: int, dy: int, hx: int = 0, hy: int = 0) -> float:
+    new = None if novel is None else novel & roi & ~near_tool
+    colour = new is not None and new.sum() >= MIN_SAMPLES
+
+    def parts(a: float, dx: int, dy: int, hx: int = 0, hy: int = 0) -> tuple[float, float]:
+        """How well the change, and the new colours, are covered at this turn and shifts."""
         p = at(a)
         if p.change_mask is None:
             m = _shift(p.leaf_mask | rest, dx, dy)
@@ -357,7 +380,15 @@ def _fit_turn(pred: CoveragePrediction, changed: np.ndarray, rest: np.ndarray,
             m = _shift(p.change_mask & ~p.leaf_mask, dx, dy) | _moved_leaf_part(
                 p, dx + hx, dy + hy)
         m &= roi & ~near_tool  # the tool stays where the arm put it
-        return float((m & obs).sum() / max((m | obs).sum(), 1))
+        change = float((m & obs).sum() / max((m | obs).sum(), 1))
+        if not colour:
+            return change, 0.0
+        h = _moved_hidden_part(p, dx + hx, dy + hy) & roi & ~near_tool
+        return change, float((h & new).sum() / max((h | new).sum(), 1))
+
+    def score(a: float, dx: int, dy: int, hx: int = 0, hy: int = 0) -> float:
+        change, col = parts(a, dx, dy, hx, hy)
+        return change + COLOUR_WEIGHT * col
 
     span = max(np.radians(FIT_SPAN_DEG), 0.5 * abs(a0))
     best, dx, dy = a0, 0, 0
@@ -388,10 +419,12 @@ def _fit_turn(pred: CoveragePrediction, changed: np.ndarray, rest: np.ndarray,
                               for a in best + np.linspace(-span, span, 5)
                               for u in (-1, 0, 1) for v in (-1, 0, 1))
     sc = score(best, dx, dy, hx, hy)
+    overlap = parts(best, dx, dy, hx, hy)[0]  # the still-leaf test reads the change's alone
     note = (f"leaf turn fitted to the image: {np.degrees(best):.1f}° (planned "
             f"{np.degrees(a0):.1f}°), shift ({dx}, {dy}) px, the moved leaf ({hx}, {hy}) px "
-            f"more, overlap {sc:.2f}")
-    return _shifted_leaf(_shifted(at(best), dx, dy), hx, hy), note, sc
+            f"more, score {sc:.2f}" + (f" (with {int(new.sum())} px of new colours)"
+                                        if colour else ""))
+    return _shifted_leaf(_shifted(at(best), dx, dy), hx, hy), note, overlap
 
 
 def _at_rest(pred: CoveragePrediction, rest_vis: np.ndarray, notes: list[str]
@@ -453,6 +486,33 @@ def _nearest(f: np.ndarray, samples: np.ndarray) -> np.ndarray:
     if not len(samples):
         return np.full(len(f), np.inf)
     return cKDTree(samples).query(f, k=1)[0]
+
+
+def _novel_pixels(f_after: np.ndarray, f_before: np.ndarray | None, where: np.ndarray,
+                  rest: np.ndarray, rest_vis: np.ndarray, rng: np.random.Generator
+                  ) -> np.ndarray | None:
+    """Pixels at ``where`` (changed, near the leaf) whose colour is new: farther than
+    NOVEL_LEVEL from every colour of the leaf's known side at rest (the before image where the
+    twin puts the leaf and not its hidden side) and of what was just beside it then (what
+    the leaf uncovers as it moves is mostly that: the lightbox, stems, other leaves).  Not the
+    tool's: the fit leaves the tool's pixels out.  A neighbour's underside beside the leaf
+    makes the hidden side's colour known, and the fit goes on by the change alone (bench,
+    alocasia leaf 100 seen from 130°; from 145° 3100 of the 10 800 changed pixels are new).
+    On a leaf whose sides differ these are the hidden side coming into view; the fit of the
+    turn reads them.  None without a before image or enough known colours."""
+    if f_before is None:
+        return None
+    known = _pick(f_before, _erode(rest & ~rest_vis, 2), rng)
+    if len(known) < MIN_SAMPLES:
+        return None
+    beside = _dilate(rest, BESIDE_PX) & ~_dilate(rest, 4)
+    known = np.concatenate([known, _pick(f_before, beside, rng)])
+    out = np.zeros(where.shape, bool)
+    ys, xs = np.nonzero(where)
+    if len(ys):  # (the third nearest: one stray sample does not make a colour known)
+        far = cKDTree(known).query(f_after[ys, xs], k=3)[0][:, -1] > NOVEL_LEVEL
+        out[ys[far], xs[far]] = True
+    return out
 
 
 def _novel(feat: np.ndarray, where: np.ndarray, known: np.ndarray,
