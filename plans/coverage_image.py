@@ -42,7 +42,8 @@ SLACK_PX = 3  # the fitted leaf's outline is good to a few pixels
 RING_PX = 8  # and to this many where the image changed (the twin's outline is not exact)
 VEIN_PX = 3  # thin lines of the other colour inside the hidden side are veins
 NOVEL_LEVEL = 12.0  # Lab units from every sample of the leaf's known side: the other side
-COLOUR_WEIGHT = 0.5  # of the new colours' overlap in the turn fit's score, beside the change's
+COLOUR_WEIGHT = 0.25  # of the new colours' count agreement, and of their overlap, in the
+# turn fit's score (beside the change's overlap, weight 1)
 BESIDE_PX = 16  # what lay this near the leaf at rest is what its motion uncovers
 DEEP_PX = 8  # this deep inside the predicted hidden side a pixel counts even if it is still
 FIT_SPAN_DEG = 20.0  # the turn is searched this far either side of the planned one
@@ -171,7 +172,8 @@ def measure_coverage(image_rgb: np.ndarray, prediction: CoveragePrediction, *,
                 "nothing changed near the leaf: it did not move (slipped or was never "
                 "touched); the twin's coverage at rest"])
         if pred.repredict is not None and pred.motion is not None:
-            novel = _novel_pixels(f_after, f_before, changed & roi0, rest, rest_vis, rng)
+            novel = _novel_pixels(f_after, f_before, changed & _dilate(
+                pred.leaf_mask | rest, 2 * margin_px), rest, rest_vis, rng)  # the fit's roi
             pred, fit_note, overlap = _fit_turn(pred, changed, rest, margin_px, near_tool,
                                                 novel)
             notes.append(fit_note)
@@ -354,7 +356,11 @@ def _fit_turn(pred: CoveragePrediction, changed: np.ndarray, rest: np.ndarray,
     alocasia leaf 100: a 55° turn fitted as 24°, change overlap 0.75 there and 0.65 at 55°,
     where the twin shows 0 and 3983 px of the hidden side), so where the image shows colours
     new on the moved leaf (``novel``, see :func:`_novel_pixels`) the score adds, weighted by
-    COLOUR_WEIGHT, how well the twin's visible hidden side at that turn covers them."""
+    COLOUR_WEIGHT, how near the twin's count of visible hidden-side pixels at that turn comes
+    to theirs, and their overlap.  The count tells the turn: the twin's leaf lands centimetres
+    off (its hinge), so the overlap alone grows with any larger hidden side (the same image:
+    0.24 at 55°, 0.40 at 80°) while the count matches at the true turn (3172 new, 3412 at
+    55°); the overlap tells where the moved leaf landed (the hinge shift)."""
     a0 = float(pred.motion.angle)
     roi = _dilate(pred.leaf_mask | rest, 2 * margin_px)
     obs = changed & roi
@@ -369,7 +375,8 @@ def _fit_turn(pred: CoveragePrediction, changed: np.ndarray, rest: np.ndarray,
         return cache[a]
 
     new = None if novel is None else novel & roi & ~near_tool
-    colour = new is not None and new.sum() >= MIN_SAMPLES
+    n_new = 0 if novel is None else int(new.sum())
+    colour = n_new >= MIN_SAMPLES
 
     def parts(a: float, dx: int, dy: int, hx: int = 0, hy: int = 0) -> tuple[float, float]:
         """How well the change, and the new colours, are covered at this turn and shifts."""
@@ -384,7 +391,9 @@ def _fit_turn(pred: CoveragePrediction, changed: np.ndarray, rest: np.ndarray,
         if not colour:
             return change, 0.0
         h = _moved_hidden_part(p, dx + hx, dy + hy) & roi & ~near_tool
-        return change, float((h & new).sum() / max((h | new).sum(), 1))
+        n_h = int(h.sum())
+        count = min(n_h, n_new) / max(n_h, n_new, 1)
+        return change, count + float((h & new).sum() / max((h | new).sum(), 1))
 
     def score(a: float, dx: int, dy: int, hx: int = 0, hy: int = 0) -> float:
         change, col = parts(a, dx, dy, hx, hy)
