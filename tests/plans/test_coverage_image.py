@@ -185,6 +185,28 @@ def test_the_moved_leaf_is_found_when_it_turned_about_another_hinge(scene):
     assert iou > 0.8
 
 
+def test_the_hidden_sides_colours_fit_the_turn_the_change_alone_does_not(scene, monkeypatch):
+    # about a hinge 2 cm off the twin's, the change alone fits 177° for a 145° turn (the
+    # leaf edge-on past the camera covers what changed about as well); the count of new
+    # colours matches the twin's hidden side near the true turn
+    import plans.coverage_image as ci
+
+    tw, lf = scene
+    x = np.array([1.0, 0, 0])
+    pred = predict_coverage(tw, 10, LeafMotion(lf.base, x, np.radians(125)), cam_pose(), INTR,
+                            "underside")
+    real = predict_coverage(tw, 10, LeafMotion(lf.base - [0, 0, 0.02], x, np.radians(145)),
+                            cam_pose(), INTR, "underside")
+    rng = np.random.default_rng(2)
+    after, before = paint(real, rng), paint(real, rng, at_rest=True)
+    got = measure_coverage(after, pred, image_before=before)
+    assert np.degrees(got.fitted_angle) == pytest.approx(145, abs=8)
+    assert got.coverage == pytest.approx(real.coverage, abs=0.05)
+    monkeypatch.setattr(ci, "COLOUR_WEIGHT", 0.0)
+    alone = measure_coverage(after, pred, image_before=before)
+    assert np.degrees(alone.fitted_angle) > 165
+
+
 def test_pixels_off_the_twins_leaf_take_its_typical_area_not_its_outlines(scene):
     # the twin's outline is seen at a grazing angle (20× the area per pixel); the real leaf
     # lies 10 px off it: its pixels beyond the twin's leaf are not the twin's outline
