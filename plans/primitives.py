@@ -440,10 +440,10 @@ def ring_support(leaf: LeafModel, offset: float, across: float = 0.0, *, side: s
     plane); the tube points over the blade that meet it first (within ``tol``, the twin's
     height error (:func:`leaf_height_tol` unless given), of the first; the ring plane
     through the placement point, tilted by ``tilt`` about q_i) must include one well inside
-    the outline (``margin``), or rest on both side edges away from the tip — the rule a ring
-    holds a blade by.  With ``heading`` (the handle's direction, as in :class:`ToolPlacement`)
-    the handle counts too: it is 2 mm thicker than the tube, so a handle run under the blade's
-    tip lifts it by the tip."""
+    the outline (``margin``) — the rule a ring holds a blade by surely (a blade resting on
+    both side edges is held only while the two stay level, see below).  With ``heading``
+    (the handle's direction, as in :class:`ToolPlacement`) the handle counts too: it is 2 mm
+    thicker than the tube, so a handle run under the blade's tip lifts it by the tip."""
     from scipy import ndimage
 
     bf = BladeHeightField(leaf, side, cell, margin)
@@ -474,12 +474,13 @@ def ring_support(leaf: LeafModel, offset: float, across: float = 0.0, *, side: s
     interior = on & inner[ic, jc]
     rows = np.arange(nu)[:, None]
     tip_zone = on & bf.tip_zone(ic, jc)
-    if not (first & interior).any():
-        mid = bf.mid[ic]
-        v = across + dv
-        if (first & tip_zone).any() or not ((first & (v > mid)).any()
-                                            and (first & (v < mid)).any()):
-            return 0.0
+    if not (first & interior).any():  # borne by its edges only: by the tip, one side edge, or
+        # both side edges — held in the simulator's rule only while both stay within 1 mm of
+        # the tube, which a 0.5° registration error across a 4 cm blade already takes up: in the
+        # eight-preset bench at 871bf52, 5 of 9 attempts whose twin first touch was both side
+        # edges slipped (cupped croton and pepper blades narrower than the ring, pushed from
+        # above), 1 of 17 whose first touch was inside the outline
+        return 0.0
     # the twin's blades are nearly flat where the true ones droop toward the tip and curl at
     # the margins: a tube over the tip zone, or the handle run under the blade, is where a
     # real blade meets the tool first — held less surely

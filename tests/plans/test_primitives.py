@@ -187,6 +187,19 @@ def test_ring_support_refuses_a_ring_crossing_the_tip_and_holds_one_toward_the_b
     assert P.ring_support(_flat_leaf(0.14, 0.09), 0.0) > 0.9  # the ring inside a large blade
 
 
+def test_a_ring_borne_by_both_side_edges_of_a_cupped_blade_is_not_held():
+    from dataclasses import replace
+
+    lf = _flat_leaf(0.14, 0.044)  # narrower than the 58 mm ring, the edges 5 mm up
+    cup = lf.points.copy()
+    cup[:, 2] += 0.005 * (cup[:, 1] / 0.022) ** 2
+    cupped = replace(lf, points=cup)
+    # pushed from above, the tube meets the two raised edges first and nothing inside
+    assert P.ring_support(cupped, 0.0, side="above") == 0.0
+    # lifted from below, the tube's arcs meet the blade along its midline
+    assert P.ring_support(cupped, 0.0, side="below") > 0.5
+
+
 def test_ring_support_tolerance_follows_the_twins_height_noise():
     from dataclasses import replace
 
