@@ -44,6 +44,7 @@ VEIN_PX = 3  # thin lines of the other colour inside the hidden side are veins
 NOVEL_LEVEL = 12.0  # Lab units from every sample of the leaf's known side: the other side
 COLOUR_WEIGHT = 0.25  # of the new colours' count agreement, and of their overlap, in the
 # turn fit's score (beside the change's overlap, weight 1)
+COLOUR_MIN_SHARE = 0.5  # of the planned visible hidden side: fewer new colours are not read
 BESIDE_PX = 16  # what lay this near the leaf at rest is what its motion uncovers
 DEEP_PX = 8  # this deep inside the predicted hidden side a pixel counts even if it is still
 FIT_SPAN_DEG = 20.0  # the turn is searched this far either side of the planned one
@@ -360,7 +361,12 @@ def _fit_turn(pred: CoveragePrediction, changed: np.ndarray, rest: np.ndarray,
     to theirs, and their overlap.  The count tells the turn: the twin's leaf lands centimetres
     off (its hinge), so the overlap alone grows with any larger hidden side (the same image:
     0.24 at 55°, 0.40 at 80°) while the count matches at the true turn (3172 new, 3412 at
-    55°); the overlap tells where the moved leaf landed (the hinge shift)."""
+    55°); the overlap tells where the moved leaf landed (the hinge shift).  Only where the
+    new colours are at least COLOUR_MIN_SHARE of the hidden side the plan shows: fewer says
+    the hidden side's colour was known already (a neighbour's underside beside the leaf) or
+    the leaf hardly turned, and the count would pull the turn toward an edge-on leaf (bench,
+    pepper-3 leaf 102: 433 new pixels, the turn fitted 2° from the truth where the twin's
+    leaf shows 22 px of its hidden side; measured 0.00 for 0.93 true)."""
     a0 = float(pred.motion.angle)
     roi = _dilate(pred.leaf_mask | rest, 2 * margin_px)
     obs = changed & roi
@@ -376,7 +382,8 @@ def _fit_turn(pred: CoveragePrediction, changed: np.ndarray, rest: np.ndarray,
 
     new = None if novel is None else novel & roi & ~near_tool
     n_new = 0 if novel is None else int(new.sum())
-    colour = n_new >= MIN_SAMPLES
+    n_plan = int((_moved_hidden_part(pred) & roi & ~near_tool).sum())
+    colour = n_new >= max(MIN_SAMPLES, COLOUR_MIN_SHARE * n_plan)
 
     def parts(a: float, dx: int, dy: int, hx: int = 0, hy: int = 0) -> tuple[float, float]:
         """How well the change, and the new colours, are covered at this turn and shifts."""
@@ -431,8 +438,9 @@ def _fit_turn(pred: CoveragePrediction, changed: np.ndarray, rest: np.ndarray,
     overlap = parts(best, dx, dy, hx, hy)[0]  # the still-leaf test reads the change's alone
     note = (f"leaf turn fitted to the image: {np.degrees(best):.1f}° (planned "
             f"{np.degrees(a0):.1f}°), shift ({dx}, {dy}) px, the moved leaf ({hx}, {hy}) px "
-            f"more, score {sc:.2f}" + (f" (with {int(new.sum())} px of new colours)"
-                                        if colour else ""))
+            f"more, score {sc:.2f}" + (f" (with {n_new} px of new colours)" if colour else
+                                        f" (by the change alone: {n_new} px of new colours, "
+                                        f"{n_plan} of the hidden side planned)"))
     return _shifted_leaf(_shifted(at(best), dx, dy), hx, hy), note, overlap
 
 
