@@ -76,7 +76,8 @@ class LeafInspection:
         self.before: np.ndarray | None = None
         self.outcome: str = "pending"  # pending | observed | below_threshold | skipped | stopped
         self._prefer: dict = {}
-        self._avoid: set = set()  # (θ, placement) the leaf slipped off / did not follow
+        self._avoid: set = set()  # (θ, placement) the leaf did not follow; (None, placement)
+        # one it slipped off, at every θ
         self._min_beta = 0.0
         self._hinge = 0  # hinge hypothesis planned under
         self._slips = 0  # slips under it so far
@@ -326,7 +327,11 @@ class LeafInspection:
                 # guess may be wrong (the ring circled the wrong axis): the next hypothesis.
                 # Why not at the first: on the eight-preset bench two leaves that slipped once
                 # moved at the next θ under the same hinge, and slipped again under the next
-                # hinge when the slip was read as a wrong hinge
+                # hinge when the slip was read as a wrong hinge.  The placement is the
+                # ring's place on the blade, whatever the plate's angle: on the bench (871bf52
+                # and 9048a61) every retry that put the ring at the same place (offset, side,
+                # tilt, handle heading) at another θ slipped again, 5 of 5
+                self._avoid.add((None, ch.params.placement))
                 self._slips += 1
                 if self._slips >= 2:
                     self._hinge, self._min_beta, self._slips = self._hinge + 1, 0.0, 0
@@ -367,7 +372,7 @@ class LeafInspection:
              "slips": self._slips, "fitted_hinge": None if self._fitted_hinge is None
              else [float(x) for x in self._fitted_hinge],
              "avoid": [[th, pl.to_json()] for th, pl in sorted(
-                 self._avoid, key=lambda a: (a[0], str(a[1])))],
+                 self._avoid, key=lambda a: (a[0] is not None, a[0] or 0.0, str(a[1])))],
              "skip": None if self.skip is None else {"reason": self.skip.reason,
                                                      "details": self.skip.details}}
         if self.choice is not None:
@@ -390,7 +395,8 @@ class LeafInspection:
         li._hinge, li._slips = int(d.get("hinge", 0)), int(d.get("slips", 0))
         if d.get("fitted_hinge") is not None:
             li._fitted_hinge = np.asarray(d["fitted_hinge"], float)
-        li._avoid = {(float(th), ToolPlacement.from_json(pl)) for th, pl in d.get("avoid", [])}
+        li._avoid = {(None if th is None else float(th), ToolPlacement.from_json(pl))
+                     for th, pl in d.get("avoid", [])}
         if d.get("skip"):
             li.skip = Skip(li.leaf_id, d["skip"]["reason"], d["skip"].get("details", {}))
         c = d.get("choice")

@@ -584,7 +584,8 @@ def choose(ctx: InspectionContext, leaf_id: int, mode: str = "auto", *,
     hinge hypothesis to plan under (a retry moves on when the leaf did not turn as predicted);
     ``fitted_hinge``: a hinge point fitted to an earlier attempt, the last hypothesis
     (:func:`with_fitted_hinge`); ``avoid``: (round(θ, 6), ToolPlacement) pairs not to use
-    again (the leaf slipped off)."""
+    again (the leaf did not follow; θ None: the leaf slipped off it, and no placement that
+    meets the blade where it does is used at any θ)."""
     if mode not in MODES:
         raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
     t0, c0 = time.perf_counter(), time.process_time()
@@ -607,6 +608,7 @@ def choose(ctx: InspectionContext, leaf_id: int, mode: str = "auto", *,
         ranked = [cp for cp in ranked if cp[0].predicted >= st_min_predicted(ctx)]
     st, pctx = ctx.settings, ctx.planning
     dead_angles: set = set()
+    slipped = {pl.on_blade() for th, pl in avoid if th is None}
     no_path: dict = {}  # θ → transits not found there
     good: dict = dict(prefer or {})  # θ → placement that planned before (tried first)
     errors: Counter = Counter()
@@ -628,7 +630,8 @@ def choose(ctx: InspectionContext, leaf_id: int, mode: str = "auto", *,
             places = ranked_placements_for(ctx, lw, c.kind, c.theta)
         pl0 = good.get(th)  # planned before at this θ; first only where it suits this kind:
         # a push's ring above the blade cannot lift it
-        places = [r for r in places if (th, r.placement) not in avoid]
+        places = [r for r in places if (th, r.placement) not in avoid
+                  and r.placement.on_blade() not in slipped]
         if c.path == "arc":  # the ring this near the (estimated) hinge: it would barely turn
             places = [r for r in places if lw.lever(r.placement.offset) >= MIN_LEVER * lw.length]
         if not places:

@@ -294,6 +294,12 @@ class ToolPlacement:
     across: float = 0.0
     heading: float | None = None
 
+    def on_blade(self) -> tuple:
+        """Where the ring meets the blade, and how (all but the stand-off, which only sets
+        where the approach pauses): placements the leaf slipped off are avoided by this."""
+        return (self.side, round(self.offset, 5), round(self.across, 5), round(self.tilt, 5),
+                None if self.heading is None else round(self.heading, 4), round(self.yaw, 4))
+
     def to_json(self) -> dict:
         return {"side": self.side, "offset_m": self.offset, "yaw_rad": self.yaw,
                 "tilt_rad": self.tilt, "standoff_m": self.standoff, "across_m": self.across,

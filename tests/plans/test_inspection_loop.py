@@ -98,11 +98,15 @@ def test_a_slip_tries_another_pose_first_and_a_second_one_the_next_hinge(ctx_fac
             break
         r = li.choice
     assert hinges[:2] == [0, 0]  # the first slip: another θ / ring pose, the same hinge
-    p1, p2 = (h["params"] for h in li.history[:2])
-    assert (p1["theta_rad"], p1["placement"]) != (p2["theta_rad"], p2["placement"])
+    placements = [P.ToolPlacement.from_json(h["params"]["placement"]) for h in li.history]
+    # the ring's place on the blade it slipped from is not used again, at any θ (nor with
+    # only another stand-off)
+    assert all(a.on_blade() != b.on_blade() for i, a in enumerate(placements)
+               for b in placements[:i])
     assert li._hinge == 1  # the second: the next hinge hypothesis
     back = LeafInspection.from_json(ctx, json.loads(json.dumps(li.to_json(), default=float)))
-    assert back._hinge == 1 and back._slips == 0
+    assert back._hinge == 1 and back._slips == 0 and back._avoid == li._avoid
+    assert (None, placements[0]) in back._avoid
 
 
 @pytest.mark.slow

@@ -126,6 +126,20 @@ def test_candidates_predicted_to_show_nothing_are_not_planned(station_cfg, site,
 
 
 
+def test_a_ring_place_the_leaf_slipped_off_is_not_planned_at_any_angle(station_cfg, site, robot,
+                                                                     limits, home):
+    from dataclasses import replace as _replace
+
+    ctx = make_ctx(station_cfg, site, robot, limits, home)
+    first = choose(ctx, 4, "auto")
+    pl = first.params.placement
+    # slipped there: not at that θ, nor at another, nor with only another stand-off
+    other = _replace(pl, standoff=pl.standoff + 0.01)
+    again = choose(ctx, 4, "auto", avoid=frozenset({(None, other)}))
+    assert not isinstance(again, Skip), again
+    assert again.params.placement.on_blade() != pl.on_blade()
+
+
 def test_a_placement_preferred_from_another_primitive_is_not_reused(station_cfg, site, robot,
                                                                     limits, home, monkeypatch):
     """A retry keeps the placement that planned at a θ (``prefer``); one a push used (ring above
