@@ -330,7 +330,8 @@ class LeafInspection:
                 # hinge when the slip was read as a wrong hinge.  The placement is the
                 # ring's place on the blade, whatever the plate's angle: on the bench (871bf52
                 # and 9048a61) every retry that put the ring at the same place (offset, side,
-                # tilt, handle heading) at another θ slipped again, 5 of 5
+                # tilt, handle heading) at another θ slipped again, 7 of 7 on four leaves;
+                # with only the handle's heading changed, 2 of 6
                 self._avoid.add((None, ch.params.placement))
                 self._slips += 1
                 if self._slips >= 2:
