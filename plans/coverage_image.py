@@ -327,12 +327,16 @@ def _shifted_leaf(p: CoveragePrediction, dx: int, dy: int) -> CoveragePrediction
                                pixel_area=np.where(vis, area, 0.0), leaf_pixel_area=area)
 
 
-def _moved_hidden_part(p: CoveragePrediction, dx: int = 0, dy: int = 0) -> np.ndarray:
+def _moved_hidden_part(p: CoveragePrediction, dx: int = 0, dy: int = 0,
+                       leaf: np.ndarray | None = None) -> np.ndarray:
     """The moved leaf's visible hidden side moved by (dx, dy), as :func:`_shifted_leaf`
-    moves it (the tool stays and hides by depth)."""
+    moves it (the tool stays and hides by depth); ``leaf``: :func:`_moved_leaf_part` at the
+    same shift, if the caller has it."""
     if p.untooled is None:
         return _shift(p.visible_mask, dx, dy)
-    return _shift(p.untooled.visible_mask, dx, dy) & _moved_leaf_part(p, dx, dy)
+    if leaf is None:
+        leaf = _moved_leaf_part(p, dx, dy)
+    return _shift(p.untooled.visible_mask, dx, dy) & leaf
 
 
 def _moved_leaf_part(p: CoveragePrediction, dx: int = 0, dy: int = 0) -> np.ndarray:
@@ -388,16 +392,17 @@ def _fit_turn(pred: CoveragePrediction, changed: np.ndarray, rest: np.ndarray,
     def parts(a: float, dx: int, dy: int, hx: int = 0, hy: int = 0) -> tuple[float, float]:
         """How well the change, and the new colours, are covered at this turn and shifts."""
         p = at(a)
+        leaf = None
         if p.change_mask is None:
             m = _shift(p.leaf_mask | rest, dx, dy)
         else:  # the moved leaf's part of the change moves with the hinge error too
-            m = _shift(p.change_mask & ~p.leaf_mask, dx, dy) | _moved_leaf_part(
-                p, dx + hx, dy + hy)
+            leaf = _moved_leaf_part(p, dx + hx, dy + hy)
+            m = _shift(p.change_mask & ~p.leaf_mask, dx, dy) | leaf
         m &= roi & ~near_tool  # the tool stays where the arm put it
         change = float((m & obs).sum() / max((m | obs).sum(), 1))
         if not colour:
             return change, 0.0
-        h = _moved_hidden_part(p, dx + hx, dy + hy) & roi & ~near_tool
+        h = _moved_hidden_part(p, dx + hx, dy + hy, leaf) & roi & ~near_tool
         n_h = int(h.sum())
         count = min(n_h, n_new) / max(n_h, n_new, 1)
         return change, count + float((h & new).sum() / max((h | new).sum(), 1))
@@ -527,9 +532,15 @@ def _novel_pixels(f_after: np.ndarray, f_before: np.ndarray | None, where: np.nd
     out = np.zeros(where.shape, bool)
     ys, xs = np.nonzero(where)
     if len(ys):  # (the third nearest: one stray sample does not make a colour known)
-        far = cKDTree(known).query(f_after[ys, xs], k=3)[0][:, -1] > NOVEL_LEVEL
+        far = _far(f_after[ys, xs], known, k=3)
         out[ys[far], xs[far]] = True
     return out
+
+
+def _far(f: np.ndarray, known: np.ndarray, k: int = 1) -> np.ndarray:
+    """Whether each colour lies farther than NOVEL_LEVEL from its k-th nearest known one."""
+    d = cKDTree(known).query(f, k=k)[0]
+    return (d if k == 1 else d[:, -1]) > NOVEL_LEVEL
 
 
 def _novel(feat: np.ndarray, where: np.ndarray, known: np.ndarray,
@@ -538,4 +549,4 @@ def _novel(feat: np.ndarray, where: np.ndarray, known: np.ndarray,
     x = _pick(feat, where, rng)
     if not len(x) or not len(known):
         return x
-    return x[cKDTree(known).query(x, k=1)[0] > NOVEL_LEVEL]
+    return x[_far(x, known)]
