@@ -86,6 +86,8 @@ class LeafInspection:
     # ---- planning --------------------------------------------------------------------------
     def choose(self) -> InspectionChoice | Skip:
         t0 = time.perf_counter()
+        # each attempt's plan from its own random streams: the same after a resume from JSON
+        self.ctx.reseed(self.leaf_id, len(self.history), len(self.tried))
         r = choose(self.ctx, self.leaf_id, self.mode, exclude=frozenset(self.tried),
                    min_beta=self._min_beta, prefer=self._prefer, hinge=self._hinge,
                    avoid=frozenset(self._avoid), fitted_hinge=self._fitted_hinge)

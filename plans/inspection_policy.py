@@ -23,7 +23,7 @@ from plans.geometry import segment_distances
 from plans.kinematics import IKSolver
 from plans.leaf_rest import RestingContact, resting_contact
 from plans.plan_file import Plan
-from plans.planner import JointPlanner, PlannerSettings
+from plans.planner import JointPlanner, PlannerSettings, reseed_ompl
 from plans.primitives import (
     SIDES,
     LeafModel,
@@ -336,6 +336,16 @@ class InspectionContext:
         if self.contact_names is None:  # the tool may touch leaves; the arm cannot name them
             touch = tuple(f"{link}:leaf-*" for link in self.robot.tool_links)
             self.contact_names = lambda i: touch
+
+    def reseed(self, *key: int) -> None:
+        """Restart the planning's random streams (the IK's restarts, OMPL's samplers) from
+        ``(seed, *key)``: a leaf's plans then depend on the leaf and the plant, not on how
+        many samples the leaves planned before it drew (a change to one leaf's planning moved
+        every later leaf's on the bench)."""
+        ss = np.random.SeedSequence([int(self.seed), *(int(k) for k in key)])
+        self.planning.ik.rng = np.random.default_rng(ss)
+        if self.planner_settings.seed is not None:
+            reseed_ompl(int(ss.generate_state(1)[0] % 2**31))
 
     def T_cam_plant(self, theta: float) -> np.ndarray:
         return np.asarray(self.registration.T_cam_plant(theta), float)

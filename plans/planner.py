@@ -51,6 +51,22 @@ def seed_ompl(seed: int) -> None:
         _seeded = True
 
 
+def reseed_ompl(seed: int) -> None:
+    """Restart OMPL's seed generator at ``seed`` whether or not sampling has started.
+
+    Every planner made afterwards draws its samplers' seeds from it, so what is planned next
+    no longer depends on what was planned before (OMPL warns that a late seed is not
+    deterministic for samplers that already exist; ours are made per plan, so it is)."""
+    global _seeded
+    level = ou.getLogLevel()
+    ou.setLogLevel(ou.LOG_NONE)
+    try:
+        ou.RNG.setSeed(int(seed) + 1)
+    finally:
+        ou.setLogLevel(level)
+    _seeded = True
+
+
 @dataclass
 class PlannerSettings:
     planner: str = "RRTConnect"

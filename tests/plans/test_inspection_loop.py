@@ -196,3 +196,30 @@ def test_a_turn_fitted_to_the_image_moves_the_hinge_planned_under_next(ctx_facto
     assert refit["turn_error_deg"][1] < refit["turn_error_deg"][0]
     back = LeafInspection.from_json(ctx, json.loads(json.dumps(li.to_json(), default=float)))
     np.testing.assert_allclose(back._fitted_hinge, li._fitted_hinge)
+
+
+def _transit_and_goal(li):
+    return [np.asarray(s.trajectory.positions) for s in li.choice.plan.segments]
+
+
+@pytest.mark.slow
+def test_a_leafs_plan_does_not_depend_on_what_was_planned_before(ctx_factory, home, robot):
+    """The planning's random streams restart per attempt: draws made in between (another
+    leaf's IK restarts and OMPL samples) leave the plan as it was."""
+    first = LeafInspection(ctx_factory([0.9]), 4, "auto")
+    first.choose()
+    ctx = ctx_factory([0.9])
+    ctx.planning.ik.rng.random(1000)
+    rng = np.random.default_rng(3)
+    for _ in range(3):  # OMPL plans between random free configurations draw samples
+        q0, q1 = (rng.uniform(robot.lower, robot.upper) for _ in range(2))
+        try:
+            ctx.planning.planner._ompl(q0, q1, frozenset())
+        except Exception:
+            pass
+    again = LeafInspection(ctx, 4, "auto")
+    again.choose()
+    a, b = _transit_and_goal(first), _transit_and_goal(again)
+    assert [len(x) for x in a] == [len(x) for x in b]
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_allclose(x, y, atol=1e-9)
