@@ -159,6 +159,8 @@ def inspect_leaf(st, ctx, leaf_id: int, true_id: int, mode: str, attempts: int,
         row["attempts"].append(a)
         mech.reset()  # the next attempt starts from an intact plant (breaks are counted)
         if not li.adjust(rec):
+            if li.skip is not None:  # a retry was wanted and no plan was found for it
+                row["retry_skipped"] = li.skip.reason
             break
     row["broken"] = sorted({b for a in row["attempts"] for b in a.get("broken", [])})
     row["rest_true"] = rest_true
@@ -200,6 +202,8 @@ def summarise(rows: list[dict]) -> dict:
             "observed_rate": len(observed) / max(len(moved), 1),
             "broken": len(broken), "foreign_contacts": len(foreign),
             "skipped": len(rows) - len(att), "skip_reasons": dict(reasons),
+            "retries_without_plan": dict(Counter(r["retry_skipped"].split(":")[0]
+                                                 for r in att if "retry_skipped" in r)),
             "motions": sum(len(r["attempts"]) for r in att),
             "measured_vs_true_mean": float(np.mean(errs)) if errs else None,
             "measured_vs_true_max": float(np.max(errs)) if errs else None,

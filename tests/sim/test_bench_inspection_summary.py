@@ -1,0 +1,23 @@
+"""The inspection bench's summary of its rows (no station: rows as the bench writes them)."""
+
+from sim.bench.inspection import summarise
+
+
+def _row(outcome, attempts, **kw):
+    return {"outcome": outcome, "attempts": attempts, "seconds": 1.0, **kw}
+
+
+def test_summary_counts_moved_observed_and_retries_without_a_plan():
+    moved = {"moved": True, "measured": 0.8, "true": 0.78, "broken": []}
+    slipped = {"moved": False, "measured": 0.0, "true": 0.0, "broken": []}
+    rows = [
+        _row("observed", [moved]),
+        _row("below_threshold", [slipped], retry_skipped="no collision-free plan: no free "
+                                                          "tool pose ×3"),
+        _row("skipped", [], reason="no collision-free plan: ring sweep blocked ×5"),
+    ]
+    s = summarise(rows)
+    assert (s["attempted"], s["lifted_pushed"], s["observed"], s["skipped"]) == (2, 1, 1, 1)
+    assert s["retries_without_plan"] == {"no collision-free plan": 1}
+    assert s["skip_reasons"] == {"no collision-free plan": 1}
+    assert abs(s["measured_vs_true_mean"] - 0.01) < 1e-9
