@@ -82,6 +82,7 @@ class LeafInspection:
         self._hinge = 0  # hinge hypothesis planned under
         self._slips = 0  # slips under it so far
         self._fitted_hinge: np.ndarray | None = None  # fitted to an attempt (_refit_hinge)
+        self._made: set = set()  # motions made (inspection_policy.made_key)
 
     # ---- planning --------------------------------------------------------------------------
     def choose(self) -> InspectionChoice | Skip:
@@ -90,7 +91,8 @@ class LeafInspection:
         self.ctx.reseed(self.leaf_id, len(self.history), len(self.tried))
         r = choose(self.ctx, self.leaf_id, self.mode, exclude=frozenset(self.tried),
                    min_beta=self._min_beta, prefer=self._prefer, hinge=self._hinge,
-                   avoid=frozenset(self._avoid), fitted_hinge=self._fitted_hinge)
+                   avoid=frozenset(self._avoid), fitted_hinge=self._fitted_hinge,
+                   made=frozenset(self._made))
         if isinstance(r, Skip):
             self.skip, self.choice = r, None
             if not self.history:
@@ -314,6 +316,8 @@ class LeafInspection:
         if len(self.history) >= self.attempts or self.mode == "paper":
             return False
         ch = self.choice
+        if ch is not None and ch.motion_key is not None:  # the same motion again would show
+            self._made.add(ch.motion_key)  # the same: it is not planned again
         rest = getattr(ch.prediction, "rest_coverage", float("nan")) if ch else float("nan")
         if self._refit_hinge():  # the leaf turned, about another hinge: replan about it
             self._min_beta, self._prefer = 0.0, {}
@@ -374,6 +378,7 @@ class LeafInspection:
              "angle_rad": self.angle, "min_beta_rad": self._min_beta, "hinge": self._hinge,
              "slips": self._slips, "fitted_hinge": None if self._fitted_hinge is None
              else [float(x) for x in self._fitted_hinge],
+             "made": [_made_to_json(k) for k in sorted(self._made, key=str)],
              "avoid": [[th, pl.to_json()] for th, pl in sorted(
                  self._avoid, key=lambda a: (a[0] is not None, a[0] or 0.0, str(a[1])))],
              "skip": None if self.skip is None else {"reason": self.skip.reason,
@@ -383,7 +388,9 @@ class LeafInspection:
             d["choice"] = {"params": ch.params.to_json(), "side": ch.side,
                            "predicted_coverage": ch.predicted_coverage,
                            "candidate": list(ch.candidate.key()) + [ch.candidate.predicted],
-                           "plan": plan_to_dict(ch.plan), "notes": ch.notes}
+                           "plan": plan_to_dict(ch.plan), "notes": ch.notes,
+                           "motion_key": None if ch.motion_key is None
+                           else _made_to_json(ch.motion_key)}
         return d
 
     @classmethod
@@ -400,6 +407,7 @@ class LeafInspection:
             li._fitted_hinge = np.asarray(d["fitted_hinge"], float)
         li._avoid = {(None if th is None else float(th), ToolPlacement.from_json(pl))
                      for th, pl in d.get("avoid", [])}
+        li._made = {_made_from_json(k) for k in d.get("made", [])}
         if d.get("skip"):
             li.skip = Skip(li.leaf_id, d["skip"]["reason"], d["skip"].get("details", {}))
         c = d.get("choice")
@@ -411,5 +419,18 @@ class LeafInspection:
                 c["params"]), plan_from_dict(c["plan"]), c["side"],
                 float(c["predicted_coverage"]), None, list(c.get("notes", [])))
             li.choice.candidate, li.choice.prefer = cand, {}
+            if c.get("motion_key") is not None:
+                li.choice.motion_key = _made_from_json(c["motion_key"])
             li._full_prediction()
         return li
+
+
+def _made_to_json(k: tuple) -> list:
+    th, pl, kind, dist, phi, path, hinge_mm = k
+    return [th, pl.to_json(), kind, dist, phi, path, list(hinge_mm)]
+
+
+def _made_from_json(v: list) -> tuple:
+    th, pl, kind, dist, phi, path, hinge_mm = v
+    return (float(th), ToolPlacement.from_json(pl), kind, float(dist), float(phi), path,
+            tuple(int(x) for x in hinge_mm))

@@ -201,6 +201,7 @@ class InspectionChoice:
     candidate: Candidate | None = None
     prefer: dict = field(default_factory=dict)  # θ → placement that planned (for a retry)
     rest_turn: float | None = None  # rad: the leaf's turn resting on the held tool (predicted)
+    motion_key: tuple | None = None  # made_key of the planned motion
 
 
 @dataclass
@@ -587,15 +588,28 @@ def st_min_predicted(ctx: InspectionContext) -> float:
     return float(ctx.settings.min_predicted)
 
 
+def made_key(theta: float, placement: ToolPlacement, manip: Manipulation,
+             hinge: np.ndarray) -> tuple:
+    """What makes a motion the same motion: the plate angle, the ring's place on the blade and
+    its press (distance, turn, path) about the same hinge point (to the millimetre)."""
+    return (round(float(theta), 6), placement, manip.kind, round(float(manip.d), 5),
+            round(float(manip.phi), 6), manip.path,
+            tuple(np.round(np.asarray(hinge, float) * 1000).astype(int).tolist()))
+
+
 def choose(ctx: InspectionContext, leaf_id: int, mode: str = "auto", *,
            exclude=frozenset(), min_beta: float = 0.0, prefer: dict | None = None,
-           hinge: int = 0, avoid=frozenset(), fitted_hinge=None) -> InspectionChoice | Skip:
+           hinge: int = 0, avoid=frozenset(), fitted_hinge=None,
+           made=frozenset()) -> InspectionChoice | Skip:
     """Best predicted candidate that plans collision-free, or Skip(reason).  ``hinge``: the
     hinge hypothesis to plan under (a retry moves on when the leaf did not turn as predicted);
     ``fitted_hinge``: a hinge point fitted to an earlier attempt, the last hypothesis
     (:func:`with_fitted_hinge`); ``avoid``: (round(θ, 6), ToolPlacement) pairs not to use
     again (the leaf did not follow; θ None: the leaf slipped off it, and no placement that
-    meets the blade where it does is used at any θ)."""
+    meets the blade where it does is used at any θ); ``made``: motions already made
+    (:func:`made_key`), not planned again — the tool would move as it did and the leaf with it
+    (bench, croton leaf 102: the same push twice, 0.00 true both times, the second after a
+    refitted hinge had made it a new candidate)."""
     if mode not in MODES:
         raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
     t0, c0 = time.perf_counter(), time.process_time()
@@ -669,6 +683,8 @@ def choose(ctx: InspectionContext, leaf_id: int, mode: str = "auto", *,
                 continue
             k = (pl.side, pl.offset, pl.across, pl.tilt, pl.heading, pl.yaw)
             m = manipulation_for(c, lw, pl)
+            if made and made_key(c.theta, pl, m, leaf.hinge) in made:
+                continue
             if k not in swept:
                 try:
                     T_c = contact_pose(lw, pl, toward)
@@ -773,7 +789,8 @@ def choose(ctx: InspectionContext, leaf_id: int, mode: str = "auto", *,
                          f"held there; {n_priced} candidate(s) swept and priced in "
                          f"{pricing_s:.1f} CPU s")
         return InspectionChoice(int(leaf_id), mode, params, plan, c.side, c.predicted, pred,
-                                notes, c, good)
+                                notes, c, good,
+                                motion_key=made_key(c.theta, pl_used, m, leaf.hinge))
     reason = ("no collision-free plan: " + ", ".join(f"{k} ×{v}" for k, v in errors.items())
               if errors else "no candidate planned")
     return Skip(int(leaf_id), reason, {"errors": dict(errors), "examples": examples,

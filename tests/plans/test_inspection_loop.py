@@ -205,7 +205,8 @@ def _transit_and_goal(li):
 @pytest.mark.slow
 def test_a_leafs_plan_does_not_depend_on_what_was_planned_before(ctx_factory, home, robot):
     """The planning's random streams restart per attempt: draws made in between (another
-    leaf's IK restarts and OMPL samples) leave the plan as it was."""
+    leaf's IK restarts and OMPL samples) leave the plan as it was; and a motion made is not
+    planned again."""
     first = LeafInspection(ctx_factory([0.9]), 4, "auto")
     first.choose()
     ctx = ctx_factory([0.9])
@@ -223,3 +224,13 @@ def test_a_leafs_plan_does_not_depend_on_what_was_planned_before(ctx_factory, ho
     assert [len(x) for x in a] == [len(x) for x in b]
     for x, y in zip(a, b, strict=True):
         np.testing.assert_allclose(x, y, atol=1e-9)
+    # a motion made is not made again, even where nothing else excludes it (another hinge
+    # hypothesis made the same θ, ring place and press a new candidate on the bench)
+    k = again.choice.motion_key
+    assert k is not None and k == first.choice.motion_key
+    third = LeafInspection(ctx, 4, "auto")
+    third._made = {k}
+    third.choose()
+    assert third.choice.motion_key != k
+    back = LeafInspection.from_json(ctx, json.loads(json.dumps(third.to_json(), default=float)))
+    assert back._made == {k} and back.choice.motion_key == third.choice.motion_key
