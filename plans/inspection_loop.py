@@ -323,6 +323,15 @@ class LeafInspection:
             self._min_beta, self._prefer = 0.0, {}
         elif ch is not None and c >= ch.predicted_coverage - 0.15:
             self._min_beta = abs(ch.params.beta) + np.radians(5)  # it moved, but not enough
+            r = self.choose()
+            if not isinstance(r, Skip):
+                return True
+            # no bigger turn is allowed (the largest β was made): the same turn from another
+            # ring place or plate angle, where the tool may hide less of what it shows (bench,
+            # 65171bc: alocasia leaf 100 turned 55° and showed 0.71, the ring and handle over
+            # the rest; anthurium leaf 101 0.52 with 0.89 in view without the tool)
+            self._min_beta = abs(ch.params.beta) - 1e-6
+            self._avoid.add((round(ch.params.theta, 6), ch.params.placement))
         else:  # it did not do what the twin said: avoid the same θ and placement
             self._prefer = {}
             if ch is not None:

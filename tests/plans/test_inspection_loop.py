@@ -137,6 +137,34 @@ def test_closed_loop_retries_below_threshold_and_parks_between(ctx_factory, home
                                li.choice.plan.segments[0].trajectory.positions)
 
 
+@pytest.mark.slow
+def test_short_of_the_threshold_at_the_largest_turn_tries_it_from_elsewhere(
+        station_cfg, site, robot, limits, home):
+    """The leaf moved as predicted and showed too little, and no bigger turn is allowed: the
+    next attempt makes the same turn from another ring place or plate angle."""
+    reg, T_base_cam = registration_at_site(station_cfg, site)
+    st = PolicySettings(n_angles=3, betas_deg=(40.0,), phi_factors=(1.0,), max_placements=4,
+                        time_budget_s=60.0)
+    ctx = InspectionContext(tiny_twin(), reg, T_base_cam, INTR, site, robot, limits, home,
+                            settings=st, predict=facing_coverage, motion=Motion,
+                            measure=lambda img, pred, **k: Measured(pred.coverage))
+    li = LeafInspection(ctx, 4, "auto", threshold=0.99, attempts=2)
+    dev = FakeDevices(home)
+    li.choose()
+    first = li.choice.params
+    li.align(dev, "turntable")
+    li.position(dev, "arm")
+    li.manipulate(dev, "arm")
+    rec = li.capture(dev, "camera")
+    li.retract(dev, "arm")
+    assert rec["measured_coverage"] < 0.99
+    assert li.adjust(rec)  # a retry, though no β above 40° is in the set
+    second = li.choice.params
+    assert abs(second.beta) == pytest.approx(abs(first.beta))
+    assert (round(second.theta, 6), second.placement) != (round(first.theta, 6),
+                                                          first.placement)
+
+
 def test_unexpected_contact_backs_out_to_park_and_reports(ctx_factory, home):
     ctx = ctx_factory([0.9])
     li = LeafInspection(ctx, 4, "auto")
