@@ -121,6 +121,11 @@ class LeafMechanics:
     def is_broken(self, leaf_id: int) -> bool:
         return bool(self._broken[self._index[leaf_id]])
 
+    def bend(self, leaf_id: int, angle: float) -> None:
+        """Put one leaf at ``angle`` rad about its hinge directly, no tool (evaluation only:
+        what a tool that hid nothing and held perfectly would show)."""
+        self._d[self._index[leaf_id]] = float(angle)
+
     @property
     def events(self) -> list[MechanicsEvent]:
         return list(self._events)
