@@ -88,6 +88,14 @@ def setup_preset(station_cfg, preset: str, seed: int, reg_noise: tuple[float, fl
     return st, twin, true_of, twin_s, rng
 
 
+def bench_leaves(st, twin, true_of: dict, max_leaves: int | None) -> list[int]:
+    """The twin leaves the bench inspects: matched to a true leaf longer than MIN_LENGTH, the
+    first ``max_leaves`` of them (every bench that reports on "the bench's leaves" uses this)."""
+    leaves = [c.id for c in twin.leaves() if c.id in true_of
+              and st.world.plant.leaf(true_of[c.id]).length > MIN_LENGTH]
+    return leaves if max_leaves is None else leaves[:max_leaves]
+
+
 def register_plant_pose(st, rng, reg_noise):
     arm, cam = st.arm, st.inspection_camera
     T_base_cam_true = np.linalg.inv(arm.T_world_base) @ cam.camera.T_world_cam
@@ -231,10 +239,7 @@ def run(station_cfg: dict, *, presets=None, seed: int = 0, max_leaves: int | Non
                 twin, reg, T_base_cam, st.inspection_camera.intrinsics, site, robot, limits,
                 q_park, seed=seed + i, settings=PolicySettings(),
                 contact_names=lambda tid, m=true_of: (f"leaf-{m[tid]}",))
-            leaves = [c.id for c in twin.leaves() if c.id in true_of
-                      and st.world.plant.leaf(true_of[c.id]).length > MIN_LENGTH]
-            if max_leaves is not None:
-                leaves = leaves[:max_leaves]
+            leaves = bench_leaves(st, twin, true_of, max_leaves)
             for lid in leaves:
                 for mode in modes:
                     r = inspect_leaf(st, ctx, lid, true_of[lid], "auto" if mode == "ours"

@@ -17,8 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
+from plans.inspection_policy import PolicySettings
 from sim.bench import format_table, write_json
-from sim.bench.inspection import MIN_LENGTH, setup_preset
+from sim.bench.inspection import bench_leaves, setup_preset
 from sim.coverage_truth import true_coverage
 from sim.plants.presets import preset_names
 
@@ -68,7 +69,8 @@ def _first_beta(g: np.ndarray, betas_deg: np.ndarray, level: float) -> float | N
 
 
 def run(station_cfg: dict, *, presets=None, seed: int = 0, max_leaves: int | None = 3,
-        n_angles: int = 24, beta_step_deg: float = 5.0, max_beta_deg: float = 55.0,
+        n_angles: int = 24, beta_step_deg: float = 5.0,
+        max_beta_deg: float = PolicySettings().max_beta_deg,
         json_path: Path | None = None) -> dict:
     presets = list(presets or preset_names())
     thetas = np.linspace(0.0, 2 * np.pi, n_angles, endpoint=False)
@@ -80,11 +82,7 @@ def run(station_cfg: dict, *, presets=None, seed: int = 0, max_leaves: int | Non
     for i, preset in enumerate(presets):
         st, twin, true_of, _, _ = setup_preset(station_cfg, preset, seed + i, (0.0, 0.0))
         with st:
-            leaves = [c.id for c in twin.leaves() if c.id in true_of
-                      and st.world.plant.leaf(true_of[c.id]).length > MIN_LENGTH]
-            if max_leaves is not None:
-                leaves = leaves[:max_leaves]
-            for lid in leaves:
+            for lid in bench_leaves(st, twin, true_of, max_leaves):
                 tid = true_of[lid]
                 b = leaf_bound(st.world, st.inspection_camera, tid, thetas, betas)
                 g = np.asarray(b["coverage"], float)
