@@ -140,6 +140,32 @@ class ArmView:
         return out
 
 
+class HeldTool:
+    """The ring tool alone, drawn at a TCP pose one sets (no arm, no mechanics): evaluation
+    only — what the held ring and handle would hide wherever a plan could put them.  Its
+    shape is the arm's tool capsules, taken relative to the TCP once."""
+
+    def __init__(self, arm: SimArm, tool_links):
+        T_tcp_world = np.linalg.inv(arm.tcp_pose())
+        R, t = T_tcp_world[:3, :3], T_tcp_world[:3, 3]
+        self._caps = [(R @ a + t, R @ b + t, r)
+                      for link, a, b, r in arm.link_capsules(include_static=True)
+                      if link in tuple(tool_links)]
+        if not self._caps:
+            raise SimConfigError(f"arm {arm.name!r} has none of the tool links {tool_links}")
+        self.T_world_tcp: np.ndarray | None = None  # None: not drawn
+
+    def key(self) -> tuple:
+        return () if self.T_world_tcp is None else tuple(np.round(self.T_world_tcp, 9).ravel())
+
+    def parts(self) -> list:
+        if self.T_world_tcp is None:
+            return []
+        R, t = self.T_world_tcp[:3, :3], self.T_world_tcp[:3, 3]
+        return [(capsule_mesh(R @ a + t, R @ b + t, r), ids.TOOL, TOOL_MATERIAL)
+                for a, b, r in self._caps]
+
+
 def attach_arm(station, insp_cfg: dict) -> None:
     """Give ``station`` its YuMi right arm and ring tool from the station file's inspection part."""
     world: SimWorld = station.world

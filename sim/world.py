@@ -119,6 +119,18 @@ class SimWorld:
         self._scene_sources.setdefault(site, []).append(source)
         self._scene_cache.pop(site, None)
 
+    def scene_sources(self, site: str) -> list:
+        """The moving things drawn in ``site``'s scenes (a copy)."""
+        return list(self._scene_sources.get(site, ()))
+
+    def remove_scene_source(self, site: str, source) -> None:
+        """Stop drawing ``source`` (added with :meth:`add_scene_source`) in ``site``'s scenes."""
+        try:
+            self._scene_sources.get(site, []).remove(source)
+        except ValueError:
+            raise SimConfigError(f"{source!r} is not drawn in site {site!r}") from None
+        self._scene_cache.pop(site, None)
+
     def scene_parts(self, site: str) -> list:
         s = self.sites[site]
         T_wt = s.T_world_turntable()

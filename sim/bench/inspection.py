@@ -71,6 +71,14 @@ def call(device, method, *args, **kwargs):
     return getattr(device, method)(*args, **kwargs)
 
 
+def preset_seed(seed: int, preset: str, i: int) -> int:
+    """The seed a preset's plant pose, noise and planning draw from: ``seed`` plus the preset's
+    place among the built-in presets (its place in this run's list for another plant), so a
+    run of some presets (``--presets``) sees the same plants as the run of all eight."""
+    names = preset_names()
+    return seed + (names.index(preset) if preset in names else i)
+
+
 def setup_preset(station_cfg, preset: str, seed: int, reg_noise: tuple[float, float]):
     st = build_sim_station(station_cfg, plant_name=preset, seed=seed)
     rng = np.random.default_rng([seed, 7])
@@ -232,12 +240,13 @@ def run(station_cfg: dict, *, presets=None, seed: int = 0, max_leaves: int | Non
     rows, per_preset = [], {}
     t_all = time.perf_counter()
     for i, preset in enumerate(presets):
-        st, twin, true_of, twin_s, rng = setup_preset(station_cfg, preset, seed + i, reg_noise)
+        ps = preset_seed(seed, preset, i)
+        st, twin, true_of, twin_s, rng = setup_preset(station_cfg, preset, ps, reg_noise)
         with st:
             reg, T_base_cam, reg_err = register_plant_pose(st, rng, reg_noise)
             ctx = InspectionContext(
                 twin, reg, T_base_cam, st.inspection_camera.intrinsics, site, robot, limits,
-                q_park, seed=seed + i, settings=PolicySettings(),
+                q_park, seed=ps, settings=PolicySettings(),
                 contact_names=lambda tid, m=true_of: (f"leaf-{m[tid]}",))
             leaves = bench_leaves(st, twin, true_of, max_leaves)
             for lid in leaves:

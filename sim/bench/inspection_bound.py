@@ -19,9 +19,10 @@ import numpy as np
 
 from plans.inspection_policy import PolicySettings
 from sim.bench import format_table, write_json
-from sim.bench.inspection import bench_leaves, setup_preset
+from sim.bench.inspection import bench_leaves, preset_seed, setup_preset
 from sim.coverage_truth import true_coverage
 from sim.plants.presets import preset_names
+from sim.robot_site import HeldTool
 
 SIDES = ("underside", "top")
 BREAK_MARGIN = np.radians(3.0)  # the turns tried stay this far below the leaf's break angle
@@ -61,6 +62,95 @@ def leaf_bound(world, camera, leaf_id: int, thetas, betas, site: str = "inspecti
             "best": float(np.nanmax(g)) if np.isfinite(g).any() else 0.0}
 
 
+def ring_on_blade(world, leaf_id: int, side: str, offset: float, heading: float,
+                  across: float = 0.0) -> np.ndarray | None:
+    """World TCP pose of a ring resting on the true blade as it is now (turned or not) from
+    the tool's side (under it for the underside, over it for the top), ``offset`` × length
+    along its principal axis from the centroid (and ``across`` × width sideways), parallel
+    to its mean plane, the tube touching the blade's highest point under it; the handle runs
+    back along −x, ``heading`` rad from the axis about the normal.  None where the tube
+    crosses no part of the blade."""
+    mech, lt = world.mechanics, world.plant.leaf(leaf_id)
+    T = mech.leaf_transform(leaf_id)  # plant frame
+    R = T[:3, :3]
+    c = R @ lt.centroid + T[:3, 3]
+    n, u = R @ lt.normal, R @ lt.principal_axis
+    u = u - (u @ n) * n
+    u /= np.linalg.norm(u)
+    v = np.cross(n, u)
+    comp = next(k for k in world.plant_components() if k.id == leaf_id)
+    s = -1.0 if side == "underside" else 1.0
+    p = c + offset * lt.length * u + across * lt.width * v
+    rel = comp.mesh.vertices - p
+    h = s * (rel @ n)
+    r = np.linalg.norm(rel - np.outer(rel @ n, n), axis=1)
+    prm = mech.params
+    rc = prm.ring_radius + prm.tube_radius
+    under = np.abs(r - rc) <= prm.tube_radius
+    if not under.any():
+        return None
+    o = p + s * n * (float(h[under].max()) + prm.tube_radius + 5e-4)
+    x = np.cos(heading) * u + np.sin(heading) * v
+    Tp = np.eye(4)
+    Tp[:3, :3] = np.column_stack([x, np.cross(n, x), n])
+    Tp[:3, 3] = o
+    return world.T_world_plant() @ Tp
+
+
+def held_tool_bound(world, camera, leaf_id: int, bound: dict, tool, *, cells: int = 8,
+                    offsets=(-0.2, -0.1, 0.0, 0.1, 0.2, 0.3), headings: int = 8,
+                    samples: int = 0, seed: int = 0, level: float = LEVEL,
+                    site: str = "inspection") -> dict:
+    """The best true coverage of the hidden side with the ring tool (``tool``: a
+    sim.robot_site.HeldTool, the arm not drawn) resting on the turned blade, over ring places
+    (``offsets`` × length along the axis, ``headings`` handle directions), at the ``cells``
+    plate angle × turn pairs where ``bound`` (:func:`leaf_bound`) shows the most with no tool
+    — the tool only hides, so only pairs at ≥ ``level`` without it can reach it with it —
+    then, if none reached it, ``samples`` random ones (one of the best 3 × ``cells`` pairs,
+    offset −0.4…0.5, across ±0.3 of the width, any heading).  Stops at the first that
+    reaches ``level``.  Optimistic: no arm, no collision, a ring that holds wherever it
+    rests, every handle direction."""
+    g = np.nan_to_num(np.asarray(bound["coverage"], float), nan=-1.0)
+    th = np.radians(bound["thetas_deg"])
+    be = np.radians(bound["betas_deg"])
+    order = [ij for ij in zip(*np.unravel_index(np.argsort(-g, axis=None), g.shape), strict=True)
+             if g[ij] >= level][:3 * cells]
+    grid = [(i, j, f, 0.0, 2 * np.pi * k / headings)
+            for i, j in order[:cells] for f in offsets for k in range(headings)]
+    rng = np.random.default_rng([seed, leaf_id])
+    extra = [(*order[rng.integers(len(order))], rng.uniform(-0.4, 0.5), rng.uniform(-0.3, 0.3),
+              rng.uniform(0, 2 * np.pi)) for _ in range(samples if order else 0)]
+    mech, angle0 = world.mechanics, world.sites[site].angle
+    best = {"coverage": 0.0}
+    tried, at = 0, None
+    try:
+        for i, j, f, a, hd in grid + extra:
+            side = bound["sides"][i]
+            if at != (i, j):
+                world.set_turntable_angle(site, th[i])
+                mech.reset()
+                mech.bend(leaf_id, (1.0 if side == "underside" else -1.0) * be[j])
+                at = (i, j)
+            T = ring_on_blade(world, leaf_id, side, f, hd, a)
+            if T is None:
+                continue
+            tool.T_world_tcp = T
+            cov = true_coverage(world, camera, leaf_id, side)
+            tried += 1
+            if cov > best["coverage"]:
+                best = {"coverage": float(cov), "theta_deg": float(np.degrees(th[i])),
+                        "beta_deg": float(np.degrees(be[j])), "offset": float(f),
+                        "across": float(a), "heading_deg": float(np.degrees(hd)),
+                        "without_tool": float(g[i, j])}
+            if cov >= level:
+                break
+    finally:
+        tool.T_world_tcp = None
+        mech.reset()
+        world.set_turntable_angle(site, angle0)
+    return {**best, "poses_tried": tried, "cells": min(len(order), cells)}
+
+
 def _first_beta(g: np.ndarray, betas_deg: np.ndarray, level: float) -> float | None:
     """The smallest turn (any plate angle) at which the coverage reaches ``level``."""
     reach = np.nan_to_num(g, nan=-1.0) >= level
@@ -70,8 +160,8 @@ def _first_beta(g: np.ndarray, betas_deg: np.ndarray, level: float) -> float | N
 
 def run(station_cfg: dict, *, presets=None, seed: int = 0, max_leaves: int | None = 3,
         n_angles: int = 24, beta_step_deg: float = 5.0,
-        max_beta_deg: float = PolicySettings().max_beta_deg,
-        json_path: Path | None = None) -> dict:
+        max_beta_deg: float = PolicySettings().max_beta_deg, with_tool: bool = False,
+        tool_samples: int = 400, json_path: Path | None = None) -> dict:
     presets = list(presets or preset_names())
     thetas = np.linspace(0.0, 2 * np.pi, n_angles, endpoint=False)
     betas_deg = np.arange(0.0, 90.0 + 1e-9, beta_step_deg)
@@ -80,8 +170,16 @@ def run(station_cfg: dict, *, presets=None, seed: int = 0, max_leaves: int | Non
     rows = []
     t0 = time.perf_counter()
     for i, preset in enumerate(presets):
-        st, twin, true_of, _, _ = setup_preset(station_cfg, preset, seed + i, (0.0, 0.0))
+        st, twin, true_of, _, _ = setup_preset(station_cfg, preset,
+                                               preset_seed(seed, preset, i), (0.0, 0.0))
         with st:
+            tool = None
+            if with_tool:  # the ring and handle alone, wherever they rest; the arm not drawn
+                arm_views = st.world.scene_sources("inspection")
+                for src in arm_views:
+                    st.world.remove_scene_source("inspection", src)
+                tool = HeldTool(st.arm, st.tool.links)
+                st.world.add_scene_source("inspection", tool)
             for lid in bench_leaves(st, twin, true_of, max_leaves):
                 tid = true_of[lid]
                 b = leaf_bound(st.world, st.inspection_camera, tid, thetas, betas)
@@ -90,25 +188,41 @@ def run(station_cfg: dict, *, presets=None, seed: int = 0, max_leaves: int | Non
                 b.update(preset=preset, leaf=lid, true_leaf=tid,
                          best_within_max_beta=float(np.nanmax(upto)),
                          first_beta_to_level=_first_beta(g, betas_deg, level))
+                msg = ""
+                if tool is not None:
+                    lim = dict(b, coverage=np.where(betas_deg <= max_beta_deg + 1e-9, g,
+                                                    np.nan).tolist())
+                    b["with_tool"] = held_tool_bound(st.world, st.inspection_camera, tid, lim,
+                                                     tool, samples=tool_samples, seed=seed,
+                                                     level=level)
+                    msg = f"; with the tool {b['with_tool']['coverage']:.2f}"
                 rows.append(b)
                 print(f"  {preset} leaf {lid} (true {tid}): best {b['best']:.2f}, "
                       f"≤ {max_beta_deg:.0f}° {b['best_within_max_beta']:.2f}, ≥ {level:.2f} "
-                      f"from β {b['first_beta_to_level']}° (breaks at {b['break_deg']:.0f}°)",
-                      flush=True)
+                      f"from β {b['first_beta_to_level']}° (breaks at {b['break_deg']:.0f}°)"
+                      + msg, flush=True)
     reach = [r for r in rows if r["best_within_max_beta"] >= level]
     fb = [r["first_beta_to_level"] for r in reach if r["first_beta_to_level"] is not None]
     fig = {"leaves": len(rows), "reach_level": len(reach),
            "reach_rate": len(reach) / max(len(rows), 1), "level": level,
            "median_first_beta_deg": float(np.median(fb)) if fb else None,
            "rows": rows, "seconds": time.perf_counter() - t0}
-    print(format_table([(f"ALL ({len(rows)} leaves)",
-                         f"hidden side ≥ {level:.2f} reachable with no tool, below the break "
-                         f"angle and ≤ {max_beta_deg:.0f}°: {len(reach)}/{len(rows)}; "
-                         f"median smallest turn {fig['median_first_beta_deg']}°")],
-                       "inspection bound: the leaf turned about its true hinge, no tool"))
+    table = [(f"ALL ({len(rows)} leaves)",
+              f"hidden side ≥ {level:.2f} reachable with no tool, below the break "
+              f"angle and ≤ {max_beta_deg:.0f}°: {len(reach)}/{len(rows)}; "
+              f"median smallest turn {fig['median_first_beta_deg']}°")]
+    if with_tool:
+        held = [r for r in rows if r["with_tool"]["coverage"] >= level]
+        fig.update(reach_level_with_tool=len(held),
+                   reach_rate_with_tool=len(held) / max(len(rows), 1))
+        table.append(("with the ring tool", f"≥ {level:.2f} with the ring and handle resting "
+                                            f"on the blade (no arm, any heading): "
+                                            f"{len(held)}/{len(rows)}"))
+    print(format_table(table, "inspection bound: the leaf turned about its true hinge"))
     settings = {"presets": presets, "seed": seed, "max_leaves": max_leaves,
                 "n_angles": n_angles, "beta_step_deg": beta_step_deg,
-                "max_beta_deg": max_beta_deg, "break_margin_deg": float(np.degrees(BREAK_MARGIN))}
+                "max_beta_deg": max_beta_deg, "break_margin_deg": float(np.degrees(BREAK_MARGIN)),
+                "with_tool": with_tool, "tool_samples": tool_samples if with_tool else 0}
     return write_json(json_path, "inspection_bound", settings, fig)
 
 
@@ -122,6 +236,12 @@ def register(benchsub, load_station_cfg) -> None:
     b.add_argument("--max-leaves", type=int, default=3, help="per preset (the bench's default "
                                                             "quick run: 3)")
     b.add_argument("--angles", type=int, default=24, help="plate angles over the full turn")
+    b.add_argument("--with-tool", action="store_true",
+                   help="also the best coverage with the ring tool resting on the turned blade")
+    b.add_argument("--tool-samples", type=int, default=400,
+                   help="random tool poses per leaf after the grid (with --with-tool)")
     b.set_defaults(func=lambda a: (run(load_station_cfg(a.station), presets=a.presets,
                                        seed=a.seed, max_leaves=a.max_leaves,
-                                       n_angles=a.angles, json_path=a.json), 0)[1])
+                                       n_angles=a.angles, with_tool=a.with_tool,
+                                       tool_samples=a.tool_samples,
+                                       json_path=a.json), 0)[1])

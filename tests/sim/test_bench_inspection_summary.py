@@ -21,3 +21,14 @@ def test_summary_counts_moved_observed_and_retries_without_a_plan():
     assert s["retries_without_plan"] == {"no collision-free plan": 1}
     assert s["skip_reasons"] == {"no collision-free plan": 1}
     assert abs(s["measured_vs_true_mean"] - 0.01) < 1e-9
+
+
+def test_a_preset_draws_from_the_same_seed_whether_run_alone_or_with_the_others():
+    from sim.bench.inspection import preset_seed
+    from sim.plants.presets import preset_names
+
+    names = preset_names()
+    for i, p in enumerate(names):  # the run of all presets: as before (seed + its place)
+        assert preset_seed(5, p, i) == 5 + i
+    assert preset_seed(5, names[3], 0) == 8  # run alone (--presets): the same plant
+    assert preset_seed(5, "my-plant", 2) == 7  # not a built-in preset: its place in the run
