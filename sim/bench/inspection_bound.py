@@ -62,14 +62,24 @@ def leaf_bound(world, camera, leaf_id: int, thetas, betas, site: str = "inspecti
             "best": float(np.nanmax(g)) if np.isfinite(g).any() else 0.0}
 
 
+def _vertex_normal(mesh, i: int) -> np.ndarray:
+    """Unit area-weighted normal of the faces round vertex ``i``."""
+    f = mesh.faces[np.any(mesh.faces == i, axis=1)]
+    V = mesh.vertices
+    n = np.cross(V[f[:, 1]] - V[f[:, 0]], V[f[:, 2]] - V[f[:, 0]]).sum(0)
+    return n / max(np.linalg.norm(n), 1e-18)
+
+
 def ring_on_blade(world, leaf_id: int, side: str, offset: float, heading: float,
-                  across: float = 0.0) -> np.ndarray | None:
+                  across: float = 0.0, hold: bool = True) -> np.ndarray | None:
     """World TCP pose of a ring resting on the true blade as it is now (turned or not) from
     the tool's side (under it for the underside, over it for the top), ``offset`` × length
     along its principal axis from the centroid (and ``across`` × width sideways), parallel
     to its mean plane, the tube touching the blade's highest point under it; the handle runs
     back along −x, ``heading`` rad from the axis about the normal.  None where the tube
-    crosses no part of the blade."""
+    crosses no part of the blade, or (``hold``) where the simulator's slip rules say the
+    ring would not hold it there: borne by its tip or one side edge only, or the blade at
+    the first touch steeper than the slip angle to the ring."""
     mech, lt = world.mechanics, world.plant.leaf(leaf_id)
     T = mech.leaf_transform(leaf_id)  # plant frame
     R = T[:3, :3]
@@ -89,7 +99,17 @@ def ring_on_blade(world, leaf_id: int, side: str, offset: float, heading: float,
     under = np.abs(r - rc) <= prm.tube_radius
     if not under.any():
         return None
-    o = p + s * n * (float(h[under].max()) + prm.tube_radius + 5e-4)
+    top = float(h[under].max())
+    if hold:  # the mechanics' slip rules: borne by more than the tip or one side edge, and
+        # the blade at the first touch within the slip angle of the ring's plane
+        sup = comp.mesh.vertices[under & (h >= top - prm.support_tol)]
+        if mech.held_by_edge_only(leaf_id, sup):
+            return None
+        i = np.nonzero(under)[0][np.argmax(h[under])]
+        nv = _vertex_normal(comp.mesh, i)
+        if np.arccos(min(1.0, abs(float(nv @ n)))) > prm.slip_angle:
+            return None
+    o = p + s * n * (top + prm.tube_radius + 5e-4)
     x = np.cos(heading) * u + np.sin(heading) * v
     Tp = np.eye(4)
     Tp[:3, :3] = np.column_stack([x, np.cross(n, x), n])
@@ -108,8 +128,9 @@ def held_tool_bound(world, camera, leaf_id: int, bound: dict, tool, *, cells: in
     — the tool only hides, so only pairs at ≥ ``level`` without it can reach it with it —
     then, if none reached it, ``samples`` random ones (one of the best 3 × ``cells`` pairs,
     offset −0.4…0.5, across ±0.3 of the width, any heading).  Stops at the first that
-    reaches ``level``.  Optimistic: no arm, no collision, a ring that holds wherever it
-    rests, every handle direction."""
+    reaches ``level``.  Optimistic: no arm, no collision, no motion to get there (the blade
+    is put at the turn), every handle direction; but the ring must hold the blade where it
+    rests (:func:`ring_on_blade`)."""
     g = np.nan_to_num(np.asarray(bound["coverage"], float), nan=-1.0)
     th = np.radians(bound["thetas_deg"])
     be = np.radians(bound["betas_deg"])

@@ -217,10 +217,21 @@ class LeafMechanics:
         clear = sides * (h.g + h.gd * (d - h.ref)) - self._rad
         sup = (sides != 0) & (clear <= self.params.support_tol)
         sup[h.binding(d)] = True
-        tip, side, v = self._leaves[k].at_edge(self._X[sup], d)
+        return self._edge_only(k, self._X[sup], d)
+
+    def _edge_only(self, k: int, X: np.ndarray, d: float) -> bool:
+        """The slip rule's test: support points ``X`` all at the tip or one side edge."""
+        tip, side, v = self._leaves[k].at_edge(X, d)
         if not (tip | side).all():
             return False
         return bool(tip.any() or not ((v > 0).any() and (v < 0).any()))
+
+    def held_by_edge_only(self, leaf_id: int, X) -> bool:
+        """Whether a tool resting on leaf ``leaf_id`` (as it is turned now) at the points ``X``
+        (plant frame) would bear it only by its tip or one side edge — where it slips off
+        (evaluation: a tool pose placed by hand, not stepped)."""
+        k = self._index[leaf_id]
+        return self._edge_only(k, np.asarray(X, float).reshape(-1, 3), float(self._d[k]))
 
     def _centres(self, d: np.ndarray) -> np.ndarray:
         """Blade bounding-sphere centres with the leaves deflected by ``d`` (Rodrigues)."""

@@ -65,6 +65,12 @@ def test_the_held_tool_rests_on_the_blade_hides_part_of_it_and_is_taken_away():
         rc = prm.ring_radius + prm.tube_radius
         d = np.hypot(np.hypot(rel[:, 0], rel[:, 1]) - rc, rel[:, 2])
         assert prm.tube_radius <= d.min() <= prm.tube_radius + 1e-3
+        # the slip rule it checks: the tip alone bears it off its edge, the middle does not
+        uv = comp.mesh.uv
+        mid = np.argmin(np.hypot(uv[:, 0] - 0.5 * uv[:, 0].max(), uv[:, 1]))
+        tip = comp.mesh.vertices[[np.argmax(uv[:, 0])]]
+        assert w.mechanics.held_by_edge_only(leaf.leaf_id, tip)
+        assert not w.mechanics.held_by_edge_only(leaf.leaf_id, comp.mesh.vertices[[mid]])
         tool.T_world_tcp = T
         held = true_coverage(w, cam, leaf.leaf_id, side)
         assert held < free - 0.01  # the ring hides some of it
