@@ -155,6 +155,10 @@ class HeldTool:
             raise SimConfigError(f"arm {arm.name!r} has none of the tool links {tool_links}")
         self.T_world_tcp: np.ndarray | None = None  # None: not drawn
 
+    def capsules(self) -> list:
+        """(a, b, radius) per tool capsule, TCP frame."""
+        return list(self._caps)
+
     def key(self) -> tuple:
         return () if self.T_world_tcp is None else tuple(np.round(self.T_world_tcp, 9).ravel())
 

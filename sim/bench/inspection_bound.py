@@ -117,6 +117,38 @@ def ring_on_blade(world, leaf_id: int, side: str, offset: float, heading: float,
     return world.T_world_plant() @ Tp
 
 
+def plant_points_but(world, leaf_id: int) -> np.ndarray:
+    """Plant-frame points (vertices and face centres) of everything but leaf ``leaf_id`` and
+    its petiole, as they are now: what the held tool must not touch (the bench counts any
+    contact but the target leaf's as foreign)."""
+    skip = {leaf_id, world.plant.leaf(leaf_id).petiole_id}
+    out = []
+    for c in world.plant_components():
+        if c.id in skip:
+            continue
+        V = c.mesh.vertices
+        out += [V, V[c.mesh.faces].mean(axis=1)]
+    return np.concatenate(out) if out else np.zeros((0, 3))
+
+
+def tool_touches(tool, T_plant_tcp: np.ndarray, points: np.ndarray,
+                 margin: float = 1e-3) -> bool:
+    """Whether any capsule of ``tool`` (a HeldTool) at ``T_plant_tcp`` comes within
+    ``margin`` of ``points`` (same frame)."""
+    R, t = T_plant_tcp[:3, :3], T_plant_tcp[:3, 3]
+    for a, b, r in tool.capsules():
+        a, b = R @ a + t, R @ b + t
+        lo, hi = np.minimum(a, b) - r - margin, np.maximum(a, b) + r + margin
+        P = points[np.all((points >= lo) & (points <= hi), axis=1)]
+        if not len(P):
+            continue
+        ab = b - a
+        k = np.clip((P - a) @ ab / max(float(ab @ ab), 1e-18), 0.0, 1.0)
+        if (np.linalg.norm(P - (a + k[:, None] * ab), axis=1) < r + margin).any():
+            return True
+    return False
+
+
 def held_tool_bound(world, camera, leaf_id: int, bound: dict, tool, *, cells: int = 8,
                     offsets=(-0.2, -0.1, 0.0, 0.1, 0.2, 0.3), headings: int = 8,
                     samples: int = 0, seed: int = 0, level: float = LEVEL,
@@ -128,9 +160,9 @@ def held_tool_bound(world, camera, leaf_id: int, bound: dict, tool, *, cells: in
     — the tool only hides, so only pairs at ≥ ``level`` without it can reach it with it —
     then, if none reached it, ``samples`` random ones (one of the best 3 × ``cells`` pairs,
     offset −0.4…0.5, across ±0.3 of the width, any heading).  Stops at the first that
-    reaches ``level``.  Optimistic: no arm, no collision, no motion to get there (the blade
-    is put at the turn), every handle direction; but the ring must hold the blade where it
-    rests (:func:`ring_on_blade`)."""
+    reaches ``level``.  Optimistic: no arm, no motion to get there (the blade is put at the
+    turn, its neighbours at rest), every handle direction; but the ring must hold the blade
+    where it rests (:func:`ring_on_blade`) and the tool touch nothing else of the plant."""
     g = np.nan_to_num(np.asarray(bound["coverage"], float), nan=-1.0)
     th = np.radians(bound["thetas_deg"])
     be = np.radians(bound["betas_deg"])
@@ -152,8 +184,14 @@ def held_tool_bound(world, camera, leaf_id: int, bound: dict, tool, *, cells: in
                 mech.reset()
                 mech.bend(leaf_id, (1.0 if side == "underside" else -1.0) * be[j])
                 at = (i, j)
+                others = plant_points_but(world, leaf_id)
+                blade = next(c for c in world.plant_components() if c.id == leaf_id).mesh
+                blade = np.concatenate([blade.vertices, blade.vertices[blade.faces].mean(1)])
             T = ring_on_blade(world, leaf_id, side, f, hd, a)
             if T is None:
+                continue
+            T_pt = np.linalg.inv(world.T_world_plant()) @ T  # nor through the blade it holds
+            if tool_touches(tool, T_pt, others) or tool_touches(tool, T_pt, blade, 0.0):
                 continue
             tool.T_world_tcp = T
             cov = true_coverage(world, camera, leaf_id, side)

@@ -71,6 +71,14 @@ def test_the_held_tool_rests_on_the_blade_hides_part_of_it_and_is_taken_away():
         tip = comp.mesh.vertices[[np.argmax(uv[:, 0])]]
         assert w.mechanics.held_by_edge_only(leaf.leaf_id, tip)
         assert not w.mechanics.held_by_edge_only(leaf.leaf_id, comp.mesh.vertices[[mid]])
+        # resting on it, the tool does not cut into the blade; a centimetre further it does
+        from sim.bench.inspection_bound import tool_touches
+        V = comp.mesh.vertices
+        assert not tool_touches(tool, T_pw, V, 0.0)
+        deeper = T_pw.copy()
+        n = w.mechanics.leaf_transform(leaf.leaf_id)[:3, :3] @ leaf.normal  # as turned
+        deeper[:3, 3] += 0.01 * (1 if side == "underside" else -1) * n  # toward the blade
+        assert tool_touches(tool, deeper, V, 0.0)
         tool.T_world_tcp = T
         held = true_coverage(w, cam, leaf.leaf_id, side)
         assert held < free - 0.01  # the ring hides some of it
