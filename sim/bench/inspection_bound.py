@@ -20,6 +20,7 @@ import numpy as np
 from plans.inspection_policy import PolicySettings
 from sim.bench import format_table, write_json
 from sim.bench.inspection import bench_leaves, preset_seed, setup_preset
+from sim.contacts import segment_point_distances
 from sim.coverage_truth import true_coverage
 from sim.plants.presets import preset_names
 from sim.robot_site import HeldTool
@@ -70,8 +71,13 @@ def _vertex_normal(mesh, i: int) -> np.ndarray:
     return n / max(np.linalg.norm(n), 1e-18)
 
 
+def _blade_now(world, leaf_id: int):
+    """The blade's mesh as the mechanics has turned it (plant frame)."""
+    return next(c for c in world.plant_components() if c.id == leaf_id).mesh
+
+
 def ring_on_blade(world, leaf_id: int, side: str, offset: float, heading: float,
-                  across: float = 0.0, hold: bool = True) -> np.ndarray | None:
+                  across: float = 0.0, hold: bool = True, blade=None) -> np.ndarray | None:
     """World TCP pose of a ring resting on the true blade as it is now (turned or not) from
     the tool's side (under it for the underside, over it for the top), ``offset`` × length
     along its principal axis from the centroid (and ``across`` × width sideways), parallel
@@ -79,7 +85,8 @@ def ring_on_blade(world, leaf_id: int, side: str, offset: float, heading: float,
     back along −x, ``heading`` rad from the axis about the normal.  None where the tube
     crosses no part of the blade, or (``hold``) where the simulator's slip rules say the
     ring would not hold it there: borne by its tip or one side edge only, or the blade at
-    the first touch steeper than the slip angle to the ring."""
+    the first touch steeper than the slip angle to the ring.  ``blade``: the blade's mesh as
+    it is now (plant frame), if the caller has it."""
     mech, lt = world.mechanics, world.plant.leaf(leaf_id)
     T = mech.leaf_transform(leaf_id)  # plant frame
     R = T[:3, :3]
@@ -88,10 +95,10 @@ def ring_on_blade(world, leaf_id: int, side: str, offset: float, heading: float,
     u = u - (u @ n) * n
     u /= np.linalg.norm(u)
     v = np.cross(n, u)
-    comp = next(k for k in world.plant_components() if k.id == leaf_id)
+    mesh = blade if blade is not None else _blade_now(world, leaf_id)
     s = -1.0 if side == "underside" else 1.0
     p = c + offset * lt.length * u + across * lt.width * v
-    rel = comp.mesh.vertices - p
+    rel = mesh.vertices - p
     h = s * (rel @ n)
     r = np.linalg.norm(rel - np.outer(rel @ n, n), axis=1)
     prm = mech.params
@@ -102,11 +109,11 @@ def ring_on_blade(world, leaf_id: int, side: str, offset: float, heading: float,
     top = float(h[under].max())
     if hold:  # the mechanics' slip rules: borne by more than the tip or one side edge, and
         # the blade at the first touch within the slip angle of the ring's plane
-        sup = comp.mesh.vertices[under & (h >= top - prm.support_tol)]
+        sup = mesh.vertices[under & (h >= top - prm.support_tol)]
         if mech.held_by_edge_only(leaf_id, sup):
             return None
         i = np.nonzero(under)[0][np.argmax(h[under])]
-        nv = _vertex_normal(comp.mesh, i)
+        nv = _vertex_normal(mesh, i)
         if np.arccos(min(1.0, abs(float(nv @ n)))) > prm.slip_angle:
             return None
     o = p + s * n * (top + prm.tube_radius + 5e-4)
@@ -140,11 +147,7 @@ def tool_touches(tool, T_plant_tcp: np.ndarray, points: np.ndarray,
         a, b = R @ a + t, R @ b + t
         lo, hi = np.minimum(a, b) - r - margin, np.maximum(a, b) + r + margin
         P = points[np.all((points >= lo) & (points <= hi), axis=1)]
-        if not len(P):
-            continue
-        ab = b - a
-        k = np.clip((P - a) @ ab / max(float(ab @ ab), 1e-18), 0.0, 1.0)
-        if (np.linalg.norm(P - (a + k[:, None] * ab), axis=1) < r + margin).any():
+        if len(P) and (segment_point_distances(a, b, P) < r + margin).any():
             return True
     return False
 
@@ -185,13 +188,13 @@ def held_tool_bound(world, camera, leaf_id: int, bound: dict, tool, *, cells: in
                 mech.bend(leaf_id, (1.0 if side == "underside" else -1.0) * be[j])
                 at = (i, j)
                 others = plant_points_but(world, leaf_id)
-                blade = next(c for c in world.plant_components() if c.id == leaf_id).mesh
-                blade = np.concatenate([blade.vertices, blade.vertices[blade.faces].mean(1)])
-            T = ring_on_blade(world, leaf_id, side, f, hd, a)
+                blade = _blade_now(world, leaf_id)
+                blade_pts = np.concatenate([blade.vertices, blade.vertices[blade.faces].mean(1)])
+            T = ring_on_blade(world, leaf_id, side, f, hd, a, blade=blade)
             if T is None:
                 continue
             T_pt = np.linalg.inv(world.T_world_plant()) @ T  # nor through the blade it holds
-            if tool_touches(tool, T_pt, others) or tool_touches(tool, T_pt, blade, 0.0):
+            if tool_touches(tool, T_pt, others) or tool_touches(tool, T_pt, blade_pts, 0.0):
                 continue
             tool.T_world_tcp = T
             cov = true_coverage(world, camera, leaf_id, side)
@@ -275,7 +278,8 @@ def run(station_cfg: dict, *, presets=None, seed: int = 0, max_leaves: int | Non
         fig.update(reach_level_with_tool=len(held),
                    reach_rate_with_tool=len(held) / max(len(rows), 1))
         table.append(("with the ring tool", f"≥ {level:.2f} with the ring and handle resting "
-                                            f"on the blade (no arm, any heading): "
+                                            f"on the blade where it holds, touching nothing "
+                                            f"else (no arm, any heading): "
                                             f"{len(held)}/{len(rows)}"))
     print(format_table(table, "inspection bound: the leaf turned about its true hinge"))
     settings = {"presets": presets, "seed": seed, "max_leaves": max_leaves,
