@@ -155,7 +155,7 @@ def tool_touches(tool, T_plant_tcp: np.ndarray, points: np.ndarray,
 def held_tool_bound(world, camera, leaf_id: int, bound: dict, tool, *, cells: int = 8,
                     offsets=(-0.2, -0.1, 0.0, 0.1, 0.2, 0.3), headings: int = 8,
                     samples: int = 0, seed: int = 0, level: float = LEVEL,
-                    site: str = "inspection") -> dict:
+                    reach=None, reach_tries: int = 40, site: str = "inspection") -> dict:
     """The best true coverage of the hidden side with the ring tool (``tool``: a
     sim.robot_site.HeldTool, the arm not drawn) resting on the turned blade, over ring places
     (``offsets`` × length along the axis, ``headings`` handle directions), at the ``cells``
@@ -165,7 +165,11 @@ def held_tool_bound(world, camera, leaf_id: int, bound: dict, tool, *, cells: in
     offset −0.4…0.5, across ±0.3 of the width, any heading).  Stops at the first that
     reaches ``level``.  Optimistic: no arm, no motion to get there (the blade is put at the
     turn, its neighbours at rest), every handle direction; but the ring must hold the blade
-    where it rests (:func:`ring_on_blade`) and the tool touch nothing else of the plant."""
+    where it rests (:func:`ring_on_blade`) and the tool touch nothing else of the plant.
+
+    ``reach(T_world_tcp, plant_points_world) -> bool`` (:class:`ArmReach`): a pose counts only
+    where the arm can take it too; asked only of poses that would raise the best, at most
+    ``reach_tries`` times per leaf (IK is the slow part)."""
     g = np.nan_to_num(np.asarray(bound["coverage"], float), nan=-1.0)
     th = np.radians(bound["thetas_deg"])
     be = np.radians(bound["betas_deg"])
@@ -178,7 +182,7 @@ def held_tool_bound(world, camera, leaf_id: int, bound: dict, tool, *, cells: in
               rng.uniform(0, 2 * np.pi)) for _ in range(samples if order else 0)]
     mech, angle0 = world.mechanics, world.sites[site].angle
     best = {"coverage": 0.0}
-    tried, at = 0, None
+    tried, asked, at = 0, 0, None
     try:
         for i, j, f, a, hd in grid + extra:
             side = bound["sides"][i]
@@ -190,6 +194,8 @@ def held_tool_bound(world, camera, leaf_id: int, bound: dict, tool, *, cells: in
                 others = plant_points_but(world, leaf_id)
                 blade = _blade_now(world, leaf_id)
                 blade_pts = np.concatenate([blade.vertices, blade.vertices[blade.faces].mean(1)])
+                T_wp = world.T_world_plant()
+                plant_w = np.concatenate([others, blade_pts]) @ T_wp[:3, :3].T + T_wp[:3, 3]
             T = ring_on_blade(world, leaf_id, side, f, hd, a, blade=blade)
             if T is None:
                 continue
@@ -199,6 +205,12 @@ def held_tool_bound(world, camera, leaf_id: int, bound: dict, tool, *, cells: in
             tool.T_world_tcp = T
             cov = true_coverage(world, camera, leaf_id, side)
             tried += 1
+            if cov > best["coverage"] and reach is not None:
+                if asked >= reach_tries:
+                    continue
+                asked += 1
+                if not reach(T, plant_w):
+                    continue
             if cov > best["coverage"]:
                 best = {"coverage": float(cov), "theta_deg": float(np.degrees(th[i])),
                         "beta_deg": float(np.degrees(be[j])), "offset": float(f),
@@ -210,7 +222,45 @@ def held_tool_bound(world, camera, leaf_id: int, bound: dict, tool, *, cells: in
         tool.T_world_tcp = None
         mech.reset()
         world.set_turntable_angle(site, angle0)
-    return {**best, "poses_tried": tried, "cells": min(len(order), cells)}
+    return {**best, "poses_tried": tried, "cells": min(len(order), cells),
+            **({} if reach is None else {"reach_asked": asked})}
+
+
+class ArmReach:
+    """Whether the arm can hold the tool at a pose: the planner's IK (plans.kinematics) finds
+    joints within the limits, free of the site's obstacles and self-collision
+    (plans.collision_world), with the arm's links (the tool's excepted) ``clearance`` off the
+    plant.  For the held-tool bound only (evaluation)."""
+
+    def __init__(self, station_cfg: dict, arm, tool_links, *, clearance: float = 0.005,
+                 restarts: int = 60, seed: int = 0):
+        from plans.collision_world import CollisionWorld
+        from plans.kinematics import IKSolver
+        from plans.robot_model import RobotModel
+        from plans.site import load_inspection_site
+
+        site = load_inspection_site(station_cfg)
+        robot = RobotModel(T_world_base=site.T_world_base)
+        self.world = CollisionWorld(robot, site.obstacles, clearance=site.clearance,
+                                    self_clearance=site.self_clearance,
+                                    workspace=site.workspace)
+        self.ik = IKSolver(robot, restarts=restarts, seed=seed)
+        self.arm, self.tool_links, self.clearance = arm, tuple(tool_links), clearance
+
+    def __call__(self, T_world_tcp: np.ndarray, plant_world: np.ndarray) -> bool:
+        from plans.errors import PlanningError
+
+        def free(q) -> bool:
+            if not self.world.is_valid(q):
+                return False
+            return not any((segment_point_distances(a, b, plant_world) < r + self.clearance).any()
+                           for link, a, b, r in self.arm.link_capsules(q)
+                           if link not in self.tool_links)
+        try:
+            self.ik.solve(T_world_tcp, accept=free)
+        except PlanningError:
+            return False
+        return True
 
 
 def _first_beta(g: np.ndarray, betas_deg: np.ndarray, level: float) -> float | None:
@@ -223,7 +273,8 @@ def _first_beta(g: np.ndarray, betas_deg: np.ndarray, level: float) -> float | N
 def run(station_cfg: dict, *, presets=None, seed: int = 0, max_leaves: int | None = 3,
         n_angles: int = 24, beta_step_deg: float = 5.0,
         max_beta_deg: float = PolicySettings().max_beta_deg, with_tool: bool = False,
-        tool_samples: int = 400, json_path: Path | None = None) -> dict:
+        tool_samples: int = 400, with_arm: bool = False,
+        json_path: Path | None = None) -> dict:
     presets = list(presets or preset_names())
     thetas = np.linspace(0.0, 2 * np.pi, n_angles, endpoint=False)
     betas_deg = np.arange(0.0, 90.0 + 1e-9, beta_step_deg)
@@ -242,6 +293,7 @@ def run(station_cfg: dict, *, presets=None, seed: int = 0, max_leaves: int | Non
                     st.world.remove_scene_source("inspection", src)
                 tool = HeldTool(st.arm, st.tool.links)
                 st.world.add_scene_source("inspection", tool)
+            reach = ArmReach(station_cfg, st.arm, st.tool.links, seed=seed) if with_arm else None
             for lid in bench_leaves(st, twin, true_of, max_leaves):
                 tid = true_of[lid]
                 b = leaf_bound(st.world, st.inspection_camera, tid, thetas, betas)
@@ -256,7 +308,7 @@ def run(station_cfg: dict, *, presets=None, seed: int = 0, max_leaves: int | Non
                                                     np.nan).tolist())
                     b["with_tool"] = held_tool_bound(st.world, st.inspection_camera, tid, lim,
                                                      tool, samples=tool_samples, seed=seed,
-                                                     level=level)
+                                                     level=level, reach=reach)
                     msg = f"; with the tool {b['with_tool']['coverage']:.2f}"
                 rows.append(b)
                 print(f"  {preset} leaf {lid} (true {tid}): best {b['best']:.2f}, "
@@ -279,13 +331,15 @@ def run(station_cfg: dict, *, presets=None, seed: int = 0, max_leaves: int | Non
                    reach_rate_with_tool=len(held) / max(len(rows), 1))
         table.append(("with the ring tool", f"≥ {level:.2f} with the ring and handle resting "
                                             f"on the blade where it holds, touching nothing "
-                                            f"else (no arm, any heading): "
-                                            f"{len(held)}/{len(rows)}"))
+                                            + ("else, the arm able to take it: "
+                                               if with_arm else "else (no arm, any heading): ")
+                                            + f"{len(held)}/{len(rows)}"))
     print(format_table(table, "inspection bound: the leaf turned about its true hinge"))
     settings = {"presets": presets, "seed": seed, "max_leaves": max_leaves,
                 "n_angles": n_angles, "beta_step_deg": beta_step_deg,
                 "max_beta_deg": max_beta_deg, "break_margin_deg": float(np.degrees(BREAK_MARGIN)),
-                "with_tool": with_tool, "tool_samples": tool_samples if with_tool else 0}
+                "with_tool": with_tool, "tool_samples": tool_samples if with_tool else 0,
+                "with_arm": bool(with_tool and with_arm)}
     return write_json(json_path, "inspection_bound", settings, fig)
 
 
@@ -303,8 +357,10 @@ def register(benchsub, load_station_cfg) -> None:
                    help="also the best coverage with the ring tool resting on the turned blade")
     b.add_argument("--tool-samples", type=int, default=400,
                    help="random tool poses per leaf after the grid (with --with-tool)")
+    b.add_argument("--with-arm", action="store_true",
+                   help="with --with-tool: only tool poses the arm can take (IK, collision-free)")
     b.set_defaults(func=lambda a: (run(load_station_cfg(a.station), presets=a.presets,
                                        seed=a.seed, max_leaves=a.max_leaves,
                                        n_angles=a.angles, with_tool=a.with_tool,
-                                       tool_samples=a.tool_samples,
+                                       tool_samples=a.tool_samples, with_arm=a.with_arm,
                                        json_path=a.json), 0)[1])

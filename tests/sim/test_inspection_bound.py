@@ -95,3 +95,20 @@ def test_the_held_tool_rests_on_the_blade_hides_part_of_it_and_is_taken_away():
         assert w.mechanics.deflection(leaf.leaf_id) == 0.0
         with pytest.raises(SimConfigError, match="not drawn"):
             w.remove_scene_source("inspection", object())
+
+
+def test_the_arm_reach_check_takes_its_own_pose_and_refuses_one_out_of_reach_or_in_the_plant():
+    from sim.bench.inspection_bound import ArmReach
+
+    cfg = load_station_file().data
+    st = build_sim_station(cfg, plant_name="croton", seed=0)
+    with st:
+        reach = ArmReach(cfg, st.arm, st.tool.links, restarts=10)
+        T = st.arm.tcp_pose()  # where the arm holds the tool now
+        assert reach(T, np.zeros((0, 3)))
+        far = T.copy()
+        far[:3, 3] += [3.0, 0.0, 0.0]
+        assert not reach(far, np.zeros((0, 3)))
+        # a plant point on the arm's forearm at that pose: every solution is refused
+        link, a, b, r = next(c for c in st.arm.link_capsules() if c[0] not in st.tool.links)
+        assert not reach(T, np.array([0.5 * (a + b)]))
