@@ -17,7 +17,12 @@ from pathlib import Path
 
 import numpy as np
 
+from plans.collision_world import CollisionWorld
+from plans.errors import PlanningError
 from plans.inspection_policy import PolicySettings
+from plans.kinematics import IKSolver
+from plans.robot_model import RobotModel
+from plans.site import load_inspection_site
 from sim.bench import format_table, write_json
 from sim.bench.inspection import bench_leaves, preset_seed, setup_preset
 from sim.contacts import segment_point_distances
@@ -124,17 +129,17 @@ def ring_on_blade(world, leaf_id: int, side: str, offset: float, heading: float,
     return world.T_world_plant() @ Tp
 
 
+def _mesh_points(mesh) -> np.ndarray:
+    """A mesh's vertices and face centres: the points a contact test samples it by."""
+    return np.concatenate([mesh.vertices, mesh.vertices[mesh.faces].mean(axis=1)])
+
+
 def plant_points_but(world, leaf_id: int) -> np.ndarray:
     """Plant-frame points (vertices and face centres) of everything but leaf ``leaf_id`` and
     its petiole, as they are now: what the held tool must not touch (the bench counts any
     contact but the target leaf's as foreign)."""
     skip = {leaf_id, world.plant.leaf(leaf_id).petiole_id}
-    out = []
-    for c in world.plant_components():
-        if c.id in skip:
-            continue
-        V = c.mesh.vertices
-        out += [V, V[c.mesh.faces].mean(axis=1)]
+    out = [_mesh_points(c.mesh) for c in world.plant_components() if c.id not in skip]
     return np.concatenate(out) if out else np.zeros((0, 3))
 
 
@@ -193,13 +198,15 @@ def held_tool_bound(world, camera, leaf_id: int, bound: dict, tool, *, cells: in
                 at = (i, j)
                 others = plant_points_but(world, leaf_id)
                 blade = _blade_now(world, leaf_id)
-                blade_pts = np.concatenate([blade.vertices, blade.vertices[blade.faces].mean(1)])
+                blade_pts = _mesh_points(blade)
                 T_wp = world.T_world_plant()
-                plant_w = np.concatenate([others, blade_pts]) @ T_wp[:3, :3].T + T_wp[:3, 3]
+                T_pw = np.linalg.inv(T_wp)
+                if reach is not None:  # the arm keeps off all of it, the held blade too
+                    plant_w = np.concatenate([others, blade_pts]) @ T_wp[:3, :3].T + T_wp[:3, 3]
             T = ring_on_blade(world, leaf_id, side, f, hd, a, blade=blade)
             if T is None:
                 continue
-            T_pt = np.linalg.inv(world.T_world_plant()) @ T  # nor through the blade it holds
+            T_pt = T_pw @ T  # nor through the blade it holds
             if tool_touches(tool, T_pt, others) or tool_touches(tool, T_pt, blade_pts, 0.0):
                 continue
             tool.T_world_tcp = T
@@ -234,11 +241,6 @@ class ArmReach:
 
     def __init__(self, station_cfg: dict, arm, tool_links, *, clearance: float = 0.005,
                  restarts: int = 60, seed: int = 0):
-        from plans.collision_world import CollisionWorld
-        from plans.kinematics import IKSolver
-        from plans.robot_model import RobotModel
-        from plans.site import load_inspection_site
-
         site = load_inspection_site(station_cfg)
         robot = RobotModel(T_world_base=site.T_world_base)
         self.world = CollisionWorld(robot, site.obstacles, clearance=site.clearance,
@@ -248,8 +250,6 @@ class ArmReach:
         self.arm, self.tool_links, self.clearance = arm, tuple(tool_links), clearance
 
     def __call__(self, T_world_tcp: np.ndarray, plant_world: np.ndarray) -> bool:
-        from plans.errors import PlanningError
-
         def free(q) -> bool:
             if not self.world.is_valid(q):
                 return False
