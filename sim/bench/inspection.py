@@ -151,7 +151,9 @@ def inspect_leaf(st, ctx, leaf_id: int, true_id: int, mode: str, attempts: int,
             rec = li.capture(call, cam)
             a["measured"] = rec["measured_coverage"]
             a["fitted_turn_deg"] = rec.get("fitted_turn_deg")
-            a["slips"] = sum(e.kind == "slip" and e.leaf_id == true_id for e in mech.events)
+            slips = [e for e in mech.events if e.kind == "slip" and e.leaf_id == true_id]
+            a["slips"] = len(slips)
+            a["slip_reasons"] = [e.reason for e in slips]  # "angle" | "edge" (mechanics)
             a["neighbours_moved"] = [int(lf.leaf_id) for lf in world.plant.leaves
                                      if lf.leaf_id != true_id
                                      and abs(mech.deflection(lf.leaf_id)) > np.radians(2)]
