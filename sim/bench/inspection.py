@@ -151,6 +151,7 @@ def inspect_leaf(st, ctx, leaf_id: int, true_id: int, mode: str, attempts: int,
             rec = li.capture(call, cam)
             a["measured"] = rec["measured_coverage"]
             a["fitted_turn_deg"] = rec.get("fitted_turn_deg")
+            a["measure_notes"] = rec.get("measure_notes", [])  # why a measurement read so
             slips = [e for e in mech.events if e.kind == "slip" and e.leaf_id == true_id]
             a["slips"] = len(slips)
             a["slip_reasons"] = [e.reason for e in slips]  # "angle" | "edge" (mechanics)
