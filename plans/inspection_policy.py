@@ -632,11 +632,7 @@ def choose(ctx: InspectionContext, leaf_id: int, mode: str = "auto", *,
         ranked = [cp for cp in ranked if cp[0].predicted >= st_min_predicted(ctx)]
     st, pctx = ctx.settings, ctx.planning
     dead_angles: set = set()
-    # a place on the blade the leaf slipped off, with any handle heading or tilt: on the
-    # eight-preset bench (5379c42, --attempts 5) retries after a slip at the same place with
-    # only those changed slipped again 8 of 13 times (moved 4), at another offset or across
-    # 4 of 12 (moved 7); with --attempts 3, 5 of 7 and 1 of 7
-    slipped = {pl.ring_place() for th, pl in avoid if th is None}
+    slipped = {pl.on_blade() for th, pl in avoid if th is None}
     no_path: dict = {}  # θ → transits not found there
     good: dict = dict(prefer or {})  # θ → placement that planned before (tried first)
     errors: Counter = Counter()
@@ -659,7 +655,7 @@ def choose(ctx: InspectionContext, leaf_id: int, mode: str = "auto", *,
         pl0 = good.get(th)  # planned before at this θ; first only where it suits this kind:
         # a push's ring above the blade cannot lift it
         places = [r for r in places if (th, r.placement) not in avoid
-                  and r.placement.ring_place() not in slipped]
+                  and r.placement.on_blade() not in slipped]
         if c.path == "arc":  # the ring this near the (estimated) hinge: it would barely turn
             places = [r for r in places if lw.lever(r.placement.offset) >= MIN_LEVER * lw.length]
         if not places:

@@ -300,12 +300,6 @@ class ToolPlacement:
         return (self.side, round(self.offset, 5), round(self.across, 5), round(self.tilt, 5),
                 None if self.heading is None else round(self.heading, 4), round(self.yaw, 4))
 
-    def ring_place(self) -> tuple:
-        """Where the ring meets the blade, whatever the handle's heading, the ring's tilt and
-        the stand-off: a place the leaf slipped off is not used again with only those changed
-        (plans.inspection_policy.choose)."""
-        return (self.side, round(self.offset, 3), round(self.across, 3))
-
     def to_json(self) -> dict:
         return {"side": self.side, "offset_m": self.offset, "yaw_rad": self.yaw,
                 "tilt_rad": self.tilt, "standoff_m": self.standoff, "across_m": self.across,

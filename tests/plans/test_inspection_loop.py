@@ -100,8 +100,8 @@ def test_a_slip_tries_another_pose_first_and_a_second_one_the_next_hinge(ctx_fac
     assert hinges[:2] == [0, 0]  # the first slip: another θ / ring pose, the same hinge
     placements = [P.ToolPlacement.from_json(h["params"]["placement"]) for h in li.history]
     # the ring's place on the blade it slipped from is not used again, at any θ (nor with
-    # only another stand-off, handle heading or tilt)
-    assert all(a.ring_place() != b.ring_place() for i, a in enumerate(placements)
+    # only another stand-off)
+    assert all(a.on_blade() != b.on_blade() for i, a in enumerate(placements)
                for b in placements[:i])
     assert li._hinge == 1  # the second: the next hinge hypothesis
     back = LeafInspection.from_json(ctx, json.loads(json.dumps(li.to_json(), default=float)))

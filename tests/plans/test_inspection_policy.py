@@ -133,13 +133,11 @@ def test_a_ring_place_the_leaf_slipped_off_is_not_planned_at_any_angle(station_c
     ctx = make_ctx(station_cfg, site, robot, limits, home)
     first = choose(ctx, 4, "auto")
     pl = first.params.placement
-    # slipped there: not at that θ, nor at another, nor with only another stand-off, handle
-    # heading or tilt
-    other = _replace(pl, standoff=pl.standoff + 0.01, tilt=pl.tilt + 0.1,
-                     heading=(pl.heading or 0.0) + 0.5)
+    # slipped there: not at that θ, nor at another, nor with only another stand-off
+    other = _replace(pl, standoff=pl.standoff + 0.01)
     again = choose(ctx, 4, "auto", avoid=frozenset({(None, other)}))
     assert not isinstance(again, Skip), again
-    assert again.params.placement.ring_place() != pl.ring_place()
+    assert again.params.placement.on_blade() != pl.on_blade()
 
 
 def test_a_placement_preferred_from_another_primitive_is_not_reused(station_cfg, site, robot,
