@@ -212,17 +212,18 @@ def held_tool_bound(world, camera, leaf_id: int, bound: dict, tool, *, cells: in
             tool.T_world_tcp = T
             cov = true_coverage(world, camera, leaf_id, side)
             tried += 1
-            if cov > best["coverage"] and reach is not None:
+            if cov <= best["coverage"]:
+                continue
+            if reach is not None:  # asked only of poses that would raise the best
                 if asked >= reach_tries:
                     continue
                 asked += 1
                 if not reach(T, plant_w):
                     continue
-            if cov > best["coverage"]:
-                best = {"coverage": float(cov), "theta_deg": float(np.degrees(th[i])),
-                        "beta_deg": float(np.degrees(be[j])), "offset": float(f),
-                        "across": float(a), "heading_deg": float(np.degrees(hd)),
-                        "without_tool": float(g[i, j])}
+            best = {"coverage": float(cov), "theta_deg": float(np.degrees(th[i])),
+                    "beta_deg": float(np.degrees(be[j])), "offset": float(f),
+                    "across": float(a), "heading_deg": float(np.degrees(hd)),
+                    "without_tool": float(g[i, j])}
             if cov >= level:
                 break
     finally:
