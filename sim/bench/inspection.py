@@ -155,6 +155,8 @@ def inspect_leaf(st, ctx, leaf_id: int, true_id: int, mode: str, attempts: int,
             slips = [e for e in mech.events if e.kind == "slip" and e.leaf_id == true_id]
             a["slips"] = len(slips)
             a["slip_reasons"] = [e.reason for e in slips]  # "angle" | "edge" (mechanics)
+            a["slip_turns_deg"] = [float(np.degrees(e.angle)) for e in slips]  # the leaf's turn
+            #   as it slipped: near 0 the tool's first touch, later the blade slid off it
             a["neighbours_moved"] = [int(lf.leaf_id) for lf in world.plant.leaves
                                      if lf.leaf_id != true_id
                                      and abs(mech.deflection(lf.leaf_id)) > np.radians(2)]
