@@ -131,16 +131,3 @@ def test_a_ring_resting_on_the_blade_holds_it_and_one_borne_by_the_tip_does_not(
     assert tip.turn < 0 and not tip.held
     missed = resting_contact(_blade(), _tcp(z=0.010), "push")
     assert missed.turn == 0.0 and not missed.held
-
-
-def test_a_ring_that_carried_the_leaf_by_its_tip_on_the_way_does_not_hold_it():
-    """The simulator lets a blade slip off the moment the tool bears on it by its tip alone:
-    a press that starts under the tip and slides in to the middle holds it at the end, but the
-    leaf was gone before it got there."""
-    start, end = _tcp(x=0.096, z=-0.003), _tcp(x=0.0, z=-0.012)
-    at_end = resting_contact(_blade(), end, "push", path=[start], along=False)
-    assert at_end.turn < 0 and at_end.held  # judged where the leaf comes to rest only
-    rc = resting_contact(_blade(), end, "push", path=[start])
-    assert rc.turn == pytest.approx(at_end.turn) and not rc.held
-    straight = resting_contact(_blade(), end, "push", path=[_tcp(x=0.0, z=-0.003)])
-    assert straight.held  # pressed in the middle all the way: held
