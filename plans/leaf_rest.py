@@ -86,8 +86,7 @@ class RestingContact:
 
 def resting_contact(leaf, T_tcp: np.ndarray, kind: str, *, side: str | None = None,
                     T_start: np.ndarray | None = None, path=(), tool_cfg: dict | None = None,
-                    max_turn: float = MAX_TURN, tol: float | None = None,
-                    along: bool = True) -> RestingContact:
+                    max_turn: float = MAX_TURN, tol: float | None = None) -> RestingContact:
     """The turn (rad, + lifts the tip toward the top normal) at which twin leaf ``leaf`` (a
     :class:`plans.primitives.LeafModel`, its hinge the hypothesis planned under) rests against
     the tool held at ``T_tcp`` (same frame), turned by a ``kind`` "lift" (+) or "push" (−)
@@ -103,10 +102,7 @@ def resting_contact(leaf, T_tcp: np.ndarray, kind: str, *, side: str | None = No
     goes into it, springing back toward rest where the tool lets it), so a tool that carried
     the blade past where its outline lies at rest still holds it.  Turn 0.0, not held: the
     tool does not reach the blade; None: no turn up to ``max_turn`` clears the tool (it holds
-    the blade through itself, or would turn it further than that).  ``along``: held means
-    held at every pose of the press where the tool turns the leaf, not only where it comes to
-    rest — the simulator lets a blade slip off the moment it is borne by its tip or one edge,
-    and a ring that holds it at the end can have carried it by its tip on the way."""
+    the blade through itself, or would turn it further than that)."""
     if kind not in ("lift", "push"):
         raise ValueError(f"kind must be 'lift' or 'push', got {kind!r}")
     from plans.primitives import twin_height_tol
@@ -125,40 +121,24 @@ def resting_contact(leaf, T_tcp: np.ndarray, kind: str, *, side: str | None = No
     P_tool, rad = P_tool[keep], rad[keep]
     follow = _Follower(field, rad, np.asarray(leaf.hinge, float),
                        np.asarray(leaf.hinge_axis, float), sgn, max_turn)
+    d = 0.0
+    for T in _subdivided([*path, T_tcp], P_tool):
+        d = follow.settle(_placed(P_tool, T), d)
+        if d is None:
+            return RestingContact(None, False)
+    P = _placed(P_tool, T_tcp)
+    d = follow.refine(P, d)
+    Q = _rotate(P, follow.hinge, follow.axis, -d)
+    over, gap = field.clearance(Q, rad)
+    if not over.any():  # none over the blade: it is free of the tool there
+        return RestingContact(float(d), False)
     if tol is None:  # the twin's height noise (primitives.leaf_height_tol), its grid
         f = field.f
         tol = twin_height_tol(f.iu * f.nv + f.jv, f.W)
-    d, held_on_way = 0.0, True
-    for T in _subdivided([*path, T_tcp], P_tool):
-        P = _placed(P_tool, T)
-        d = follow.settle(P, d)
-        if d is None:
-            return RestingContact(None, False)
-        if d != 0.0 and held_on_way and along:  # the leaf turned by the tool: held there?
-            held_on_way = _bearing(field, follow, P, rad, d, tol)[0]
-    P = _placed(P_tool, T_tcp)
-    d = follow.refine(P, d)
-    held, n, over_any = _bearing(field, follow, P, rad, d, tol)
-    if not over_any:  # none over the blade: it is free of the tool there
-        return RestingContact(float(d), False)
-    if d == 0.0 and n == 0:  # over the blade but off it: the leaf stays at rest
+    if d == 0.0 and gap.min() > tol:  # over the blade but off it: the leaf stays at rest
         return RestingContact(0.0, False)
-    return RestingContact(float(d), held and held_on_way, n)
-
-
-def _bearing(field, follow, P: np.ndarray, rad: np.ndarray, d: float,
-             tol: float) -> tuple[bool, int, bool]:
-    """(whether the tool points ``P`` hold the blade turned by ``d``, how many bear on it —
-    within ``tol`` of the nearest —, whether any lies over the blade) — none bear at rest
-    (``d`` 0) where the nearest is more than ``tol`` off the blade."""
-    Q = _rotate(P, follow.hinge, follow.axis, -d)
-    over, gap = field.clearance(Q, rad)
-    if not over.any():
-        return False, 0, False
-    if d == 0.0 and gap.min() > tol:
-        return False, 0, True
     bear = np.nonzero(over)[0][gap <= gap.min() + tol]
-    return field.holds(Q[bear]), len(bear), True
+    return RestingContact(float(d), field.holds(Q[bear]), len(bear))
 
 
 def _placed(P_tool: np.ndarray, T: np.ndarray) -> np.ndarray:
