@@ -295,3 +295,20 @@ def test_a_rosettes_leaves_may_turn_at_the_crown_before_the_blade_base():
     short = np.array([[0, 0, 0.25], [0.02, 0, 0.25]])
     comps[-1] = replace(comps[-1], polyline=Polyline(short, np.full(2, 0.002)), points=short)
     assert P.rosette_crown(replace(tw, components=comps)) is None
+
+
+def test_a_rolled_blade_turns_about_a_level_axis_across_its_heading():
+    """A petiole bends in the upright plane through the leaf's heading: a blade rolled 30°
+    about its midrib (and pitched 20° up) still turns about the level axis across it, not
+    about the tilted one in its own plane."""
+    from plans.primitives import rotation
+
+    lf = _flat_leaf()
+    R = rotation(np.array([0.0, -1.0, 0.0]), np.radians(20)) @ rotation(np.array([1.0, 0, 0]),
+                                                                       np.radians(30))
+    rolled = P.LeafModel(1, np.zeros(3), R @ lf.normal, R @ lf.axis, lf.hinge, lf.length,
+                         lf.points @ R.T)
+    np.testing.assert_allclose(rolled.hinge_axis, [0, -1, 0], atol=1e-12)
+    upright = P.LeafModel(1, np.zeros(3), np.array([1.0, 0, 0]), np.array([0, 0, 1.0]),
+                          lf.hinge, lf.length, lf.points)  # no heading: across it, in its plane
+    np.testing.assert_allclose(upright.hinge_axis, [0, 1, 0], atol=1e-12)
