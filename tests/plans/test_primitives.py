@@ -301,11 +301,9 @@ def test_a_rolled_blade_turns_about_a_level_axis_across_its_heading():
     """A petiole bends in the upright plane through the leaf's heading: a blade rolled 30°
     about its midrib (and pitched 20° up) still turns about the level axis across it, not
     about the tilted one in its own plane."""
-    from plans.primitives import rotation
-
     lf = _flat_leaf()
-    R = rotation(np.array([0.0, -1.0, 0.0]), np.radians(20)) @ rotation(np.array([1.0, 0, 0]),
-                                                                       np.radians(30))
+    R = P.rotation(np.array([0.0, -1.0, 0.0]), np.radians(20)) @ P.rotation(
+        np.array([1.0, 0, 0]), np.radians(30))
     rolled = P.LeafModel(1, np.zeros(3), R @ lf.normal, R @ lf.axis, lf.hinge, lf.length,
                          lf.points @ R.T)
     np.testing.assert_allclose(rolled.hinge_axis, [0, -1, 0], atol=1e-12)
