@@ -424,19 +424,28 @@ def _fit_turn(pred: CoveragePrediction, changed: np.ndarray, rest: np.ndarray,
         _, best, dx, dy = max((score(a, dx + u, dy + v), a, dx + u, dy + v)
                               for a in best + np.linspace(-span, span, 9)
                               for u in (-r, 0, r) for v in (-r, 0, r))
-    # the hinge: a turn by a about a point e from the twin's moves the leaf by 2 e sin(a/2)
+    # the hinge: a turn by a about a point e from the twin's moves the leaf by 2 e sin(a/2), so
+    # the moved leaf's shift lies within that disc (e ≤ HINGE_ERROR), not its square: a corner
+    # of the square fitted a leaf that had turned 7° as turned 41° and 74 px off (bench,
+    # anthurium leaf 103: 0.41 measured, 0 true)
+    def reach(a: float) -> float:
+        return 2 * HINGE_ERROR * abs(np.sin(a / 2)) * pred.px_per_m
+
+    def hinged(a: float, hx: int, hy: int) -> float:
+        return score(a, dx, dy, hx, hy) if np.hypot(hx, hy) <= reach(a) + 1 else -np.inf
+
     hx = hy = 0
-    reach = 2 * HINGE_ERROR * abs(np.sin(best / 2)) * pred.px_per_m
-    if np.isfinite(reach) and reach >= 2:
-        step = max(int(round(reach / 4)), 1)
-        k = int(round(reach / step))
-        _, hx, hy = max((score(best, dx, dy, u * step, v * step), u * step, v * step)
+    r_h = reach(best)
+    if np.isfinite(r_h) and r_h >= 2:
+        step = max(int(round(r_h / 4)), 1)
+        k = int(round(r_h / step))
+        _, hx, hy = max((hinged(best, u * step, v * step), u * step, v * step)
                         for u in range(-k, k + 1) for v in range(-k, k + 1))
         while step > 1:
             step = max(step // 2, 1)
-            _, hx, hy = max((score(best, dx, dy, hx + u, hy + v), hx + u, hy + v)
+            _, hx, hy = max((hinged(best, hx + u, hy + v), hx + u, hy + v)
                             for u in (-step, 0, step) for v in (-step, 0, step))
-        _, best, hx, hy = max((score(a, dx, dy, hx + u, hy + v), a, hx + u, hy + v)
+        _, best, hx, hy = max((hinged(a, hx + u, hy + v), a, hx + u, hy + v)
                               for a in best + np.linspace(-span, span, 5)
                               for u in (-1, 0, 1) for v in (-1, 0, 1))
     sc = score(best, dx, dy, hx, hy)
