@@ -69,6 +69,8 @@ class MeasuredCoverage:
     area: float = 0.0  # m², visible hidden-side area
     pixels: int = 0
     fitted_angle: float | None = None  # rad, the leaf's turn as the image shows it
+    fitted_shift_px: tuple[int, int] | None = None  # the whole scene's image shift the fit found
+    # (registration error), the moved leaf's further shift (the hinge's error) not included
 
     def summary(self) -> dict:
         return {"coverage": round(self.coverage, 4), "area_m2": self.area,
@@ -152,6 +154,7 @@ def measure_coverage(image_rgb: np.ndarray, prediction: CoveragePrediction, *,
         return MeasuredCoverage(0.0, np.zeros(shape, bool),
                                 ["the twin puts the leaf outside the image: nothing to measure"])
     rng = np.random.default_rng(seed)
+    shift = None  # the fit's image shift (registration error), once fitted
     f_after = _lab(after)
     # the tool, held where the twin says (not moved by the leaf's fitted shift: the arm placed
     # it): its arrival is no change of the leaf, and what it covers is not seen (nor counted)
@@ -175,8 +178,8 @@ def measure_coverage(image_rgb: np.ndarray, prediction: CoveragePrediction, *,
         if pred.repredict is not None and pred.motion is not None:
             novel = _novel_pixels(f_after, f_before, changed & _dilate(
                 pred.leaf_mask | rest, 2 * margin_px), rest, rest_vis, rng)  # the fit's roi
-            pred, fit_note, overlap = _fit_turn(pred, changed, rest, margin_px, near_tool,
-                                                novel)
+            pred, fit_note, overlap, shift = _fit_turn(pred, changed, rest, margin_px,
+                                                       near_tool, novel)
             notes.append(fit_note)
             left = _left_rest(changed, pred.rest_leaf_mask if pred.rest_leaf_mask is not None
                               else rest, near_tool)  # its place, moved by the fitted shift
@@ -222,7 +225,7 @@ def measure_coverage(image_rgb: np.ndarray, prediction: CoveragePrediction, *,
         return MeasuredCoverage(0.0, np.zeros(shape, bool),
                                 notes + ["the hidden side shows nowhere near the leaf"],
                                 fitted_angle=None if pred.motion is None
-                                else float(pred.motion.angle))
+                                else float(pred.motion.angle), fitted_shift_px=shift)
     # the hidden side can only be where the (fitted) leaf is, a few pixels either way; in a ring
     # around it only where the image changed (the leaf moved in) and no pushed neighbour went
     core = roi & _dilate(pred.leaf_mask, SLACK_PX)
@@ -271,7 +274,7 @@ def measure_coverage(image_rgb: np.ndarray, prediction: CoveragePrediction, *,
     if area / max(pred.leaf_area, 1e-12) > 1.05:
         notes.append("measured area exceeds the twin's leaf area: clipped to 1")
     return MeasuredCoverage(cov, mask, notes, area, int(mask.sum()),
-                            None if pred.motion is None else float(pred.motion.angle))
+                            None if pred.motion is None else float(pred.motion.angle), shift)
 
 
 def _shift(a: np.ndarray | None, dx: int, dy: int) -> np.ndarray | None:
@@ -351,11 +354,13 @@ def _moved_leaf_part(p: CoveragePrediction, dx: int = 0, dy: int = 0) -> np.ndar
 
 def _fit_turn(pred: CoveragePrediction, changed: np.ndarray, rest: np.ndarray,
               margin_px: int, near_tool: np.ndarray, novel: np.ndarray | None = None
-              ) -> tuple[CoveragePrediction, str, float]:
+              ) -> tuple[CoveragePrediction, str, float, tuple[int, int]]:
     """The prediction re-made at the turn angle, moved by the image shift (registration
     error) and its moved leaf by a further shift (hinge error), whose change (leaf and pushed
     neighbours, moved and uncovered) best covers what changed in the image: scans of the
-    angle about the planned one, of the shift, then of the hinge shift, then refined.
+    angle about the planned one, of the shift, then of the hinge shift, then refined, then the
+    shift again with the moved leaf held where it landed.  Returns the fitted prediction, a
+    note, the change's overlap and the shift.
 
     The change alone cannot tell a leaf passing edge-on from one turned past it (bench,
     alocasia leaf 100: a 55° turn fitted as 24°, change overlap 0.75 there and 0.65 at 55°,
@@ -431,8 +436,10 @@ def _fit_turn(pred: CoveragePrediction, changed: np.ndarray, rest: np.ndarray,
     def reach(a: float) -> float:
         return 2 * HINGE_ERROR * abs(np.sin(a / 2)) * pred.px_per_m
 
-    def hinged(a: float, hx: int, hy: int) -> float:
-        return score(a, dx, dy, hx, hy) if np.hypot(hx, hy) <= reach(a) + 1 else -np.inf
+    def hinged(a: float, hx: int, hy: int, sx: int | None = None, sy: int | None = None
+               ) -> float:
+        sx, sy = (dx, dy) if sx is None else (sx, sy)
+        return score(a, sx, sy, hx, hy) if np.hypot(hx, hy) <= reach(a) + 1 else -np.inf
 
     hx = hy = 0
     r_h = reach(best)
@@ -448,6 +455,16 @@ def _fit_turn(pred: CoveragePrediction, changed: np.ndarray, rest: np.ndarray,
         _, best, hx, hy = max((hinged(a, hx + u, hy + v), a, hx + u, hy + v)
                               for a in best + np.linspace(-span, span, 5)
                               for u in (-1, 0, 1) for v in (-1, 0, 1))
+        # the registration shift was fitted before the hinge's, with the leaf still where the
+        # twin's hinge puts it, so it took a part of the hinge's error; searched again with the
+        # moved leaf held where it landed, only the still scene (the leaf's place at rest,
+        # the neighbours) decides it
+        tx, ty = dx + hx, dy + hy
+        r = SHIFT_PX // 4
+        for _ in range(SHIFT_PX // r):
+            _, dx, dy = max((hinged(best, tx - dx - u, ty - dy - v, dx + u, dy + v), dx + u,
+                             dy + v) for u in (-r, 0, r) for v in (-r, 0, r))
+        hx, hy = tx - dx, ty - dy
     sc = score(best, dx, dy, hx, hy)
     overlap = parts(best, dx, dy, hx, hy)[0]  # the still-leaf test reads the change's alone
     note = (f"leaf turn fitted to the image: {np.degrees(best):.1f}° (planned "
@@ -455,7 +472,7 @@ def _fit_turn(pred: CoveragePrediction, changed: np.ndarray, rest: np.ndarray,
             f"more, score {sc:.2f}" + (f" (with {n_new} px of new colours)" if colour else
                                         f" (by the change alone: {n_new} px of new colours, "
                                         f"{n_plan} of the hidden side planned)"))
-    return _shifted_leaf(_shifted(at(best), dx, dy), hx, hy), note, overlap
+    return _shifted_leaf(_shifted(at(best), dx, dy), hx, hy), note, overlap, (dx, dy)
 
 
 def _at_rest(pred: CoveragePrediction, rest_vis: np.ndarray, notes: list[str]

@@ -183,6 +183,9 @@ def test_the_moved_leaf_is_found_when_it_turned_about_another_hinge(scene):
     assert got.coverage == pytest.approx(real.coverage, abs=0.05)
     iou = (got.mask & real.visible_mask).sum() / (got.mask | real.visible_mask).sum()
     assert iou > 0.8
+    # the scene did not move (no registration error): the hinge's error is the moved leaf's
+    # (the shift fitted before the hinge's, and kept, was (0, 18) px)
+    assert np.hypot(*got.fitted_shift_px) <= 6
 
 
 def test_the_hidden_sides_colours_fit_the_turn_the_change_alone_does_not(scene, monkeypatch):
