@@ -462,8 +462,11 @@ def _fit_turn(pred: CoveragePrediction, changed: np.ndarray, rest: np.ndarray,
         tx, ty = dx + hx, dy + hy
         r = SHIFT_PX // 4
         for _ in range(SHIFT_PX // r):
+            was = dx, dy
             _, dx, dy = max((hinged(best, tx - dx - u, ty - dy - v, dx + u, dy + v), dx + u,
                              dy + v) for u in (-r, 0, r) for v in (-r, 0, r))
+            if (dx, dy) == was:  # a step from here lands here again
+                break
         hx, hy = tx - dx, ty - dy
     sc = score(best, dx, dy, hx, hy)
     overlap = parts(best, dx, dy, hx, hy)[0]  # the still-leaf test reads the change's alone
