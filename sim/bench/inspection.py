@@ -149,6 +149,9 @@ def inspect_leaf(st, ctx, leaf_id: int, true_id: int, mode: str, attempts: int,
             a["deflection_deg"] = float(np.degrees(defl))
             a["true"] = true_coverage(world, cam, true_id, ch.side)
             rec = li.capture(call, cam)
+            motion = getattr(ch.prediction, "motion", None)
+            if motion is not None:
+                a.update(hinge_error(world, true_id, motion))
             a["measured"] = rec["measured_coverage"]
             a["fitted_turn_deg"] = rec.get("fitted_turn_deg")
             a["measure_notes"] = rec.get("measure_notes", [])  # why a measurement read so
@@ -190,6 +193,20 @@ def inspect_leaf(st, ctx, leaf_id: int, true_id: int, mode: str, attempts: int,
     return row
 
 
+def hinge_error(world, true_id: int, motion) -> dict:
+    """How far the hinge the attempt was planned about (the twin's petiole start, or one fitted
+    to an earlier attempt) lies from the true attachment, across the true hinge axis (along it
+    a hinge moves nothing), and how far its axis is turned from the true one: the twin's error
+    the measurement's fit has to absorb (a hinge 2 cm off moves a leaf turned 40° by 1.4 cm)."""
+    lt = world.plant.leaf(true_id)
+    ax = np.asarray(lt.hinge_axis, float)
+    e = np.asarray(motion.hinge, float) - np.asarray(lt.attachment, float)
+    across = e - ax * (e @ ax)
+    cos = abs(float(np.asarray(motion.axis, float) @ ax))
+    return {"hinge_error_mm": float(1e3 * np.linalg.norm(across)),
+            "hinge_axis_error_deg": float(np.degrees(np.arccos(min(cos, 1.0))))}
+
+
 def broken_now(world) -> list[int]:
     return sorted(int(lf.leaf_id) for lf in world.plant.leaves
                   if world.mechanics.is_broken(lf.leaf_id))
@@ -214,6 +231,7 @@ def summarise(rows: list[dict]) -> dict:
 
     observed = [r for r in moved if best(r) is not None and best(r)["true"] >= 0.75]
     errs = [abs(a["measured"] - a["true"]) for r in att for a in r["attempts"] if "measured" in a]
+    hinge = [a["hinge_error_mm"] for r in att for a in r["attempts"] if "hinge_error_mm" in a]
     foreign = [r for r in att if any("foreign_contact" in a for a in r["attempts"])]
     broken = sorted({(r["leaf"], b) for r in att for b in r.get("broken", [])})
     reasons = Counter(r["reason"].split(":")[0] for r in rows if r["outcome"] == "skipped")
@@ -228,6 +246,8 @@ def summarise(rows: list[dict]) -> dict:
             "motions": sum(len(r["attempts"]) for r in att),
             "measured_vs_true_mean": float(np.mean(errs)) if errs else None,
             "measured_vs_true_max": float(np.max(errs)) if errs else None,
+            "hinge_error_mm_median": float(np.median(hinge)) if hinge else None,
+            "hinge_error_mm_max": float(np.max(hinge)) if hinge else None,
             "errors": sum(any("error" in a for a in r["attempts"]) for r in att),
             "seconds": float(sum(r["seconds"] for r in rows))}
 
@@ -299,7 +319,9 @@ def run(station_cfg: dict, *, presets=None, seed: int = 0, max_leaves: int | Non
                       f"{s['broken']}  foreign contacts {s['foreign_contacts']}  skipped "
                       f"{s['skipped']} {s['skip_reasons']}  |meas−true| mean "
                       f"{'n/a' if mvt is None else f'{mvt:.3f}'}  motions {s['motions']}  "
-                      f"{s['seconds']:.0f} s"))
+                      + ("" if s["hinge_error_mm_median"] is None else
+                         f"hinge off {s['hinge_error_mm_median']:.0f} mm (median)  ")
+                      + f"{s['seconds']:.0f} s"))
     print(format_table(table, "inspection (Table III layout): ours vs the paper's heuristic"))
     settings = {"presets": presets, "seed": seed, "max_leaves": max_leaves,
                 "attempts": attempts, "threshold": threshold,
