@@ -66,7 +66,8 @@ class PolicySettings:
     max_beta_deg: float = 55.0  # below most of the sim's break angles (presets 60–80° ± 5°)
     #   but NOT croton's (40° ± 5°: 35.5–44.1° on its preset seed) nor the lowest chroma-belize
     #   leaves (55.5°): a 45° press breaks a croton leaf (bench: croton leaf 8, three pushes to
-    #   −56°).  The twin cannot tell a brittle leaf; a per-species limit is not built yet
+    #   −56°).  The twin cannot tell a brittle leaf: the recipe's max_leaf_turn_deg sets this
+    #   for the species on the station (the bench keeps the default)
     max_placements: int = 8  # placements planned (past the cheap tool check) per candidate
     sweep_checks: int = 300  # best-ranked placements whose ring sweep is checked per candidate
     # Clearance of the arm at the target (slide in, press, release, retreat) vs the site's 10 mm

@@ -69,6 +69,7 @@ SCHEMA = _obj({
     "inspect": {"type": "boolean"},
     "primitive": {"enum": ["auto", "lift", "push", "paper"]},
     "coverage_threshold": _fraction,
+    "max_leaf_turn_deg": {"type": "number", "minimum": 5, "maximum": 90},
     "retries": _obj({
         "max_attempts": {"type": "integer", "minimum": 1, "maximum": 100},
         "backoff_s": _nonneg,
@@ -93,6 +94,10 @@ DEFAULTS = {
     "inspect": True,
     "primitive": "auto",
     "coverage_threshold": 0.6,
+    # the largest turn of a leaf about its hinge the inspection plans (its predicted resting
+    # turn on the tool): the policy's own default (plans.inspection_policy.PolicySettings),
+    # below most species' break angles; a brittle species needs less (croton breaks near 40°)
+    "max_leaf_turn_deg": 55.0,
     "retries": {"max_attempts": 3, "backoff_s": 0.5, "backoff_factor": 2.0, "on_fault": "retry",
                 "leaf_attempts": 2},
     "timeouts_s": {"calibrating": 900.0, "scanning": 900.0, "reconstructing": 3600.0,
@@ -191,4 +196,5 @@ def summary(recipe: dict) -> str:
             f"leaves {leaves}, "
             f"inspect {'on' if recipe['inspect'] else 'off'} ({recipe['primitive']}), "
             f"coverage ≥ {recipe['coverage_threshold']:.2f}, "
+            f"leaf turn ≤ {recipe['max_leaf_turn_deg']:g}°, "
             f"retries {recipe['retries']['max_attempts']} ({recipe['retries']['on_fault']})")

@@ -292,6 +292,12 @@ def tool_touches_leaves(cfg: dict) -> tuple[str, ...]:
     return tuple(f"{link}:leaf-*" for link in links)
 
 
+def policy_settings(recipe: dict):
+    """The inspection policy's settings the recipe sets (the rest: the policy's defaults)."""
+    cls = attach("plans.inspection_policy", "PolicySettings", "inspecting.selecting", 7)
+    return cls(max_beta_deg=float(recipe["max_leaf_turn_deg"]))
+
+
 def inspection_context(run):
     """What every leaf's inspection plans with (plans.inspection_policy.InspectionContext):
     the twin, the registration, the hand-eye, the camera model, the site, the robot, the arm's
@@ -316,6 +322,7 @@ def inspection_context(run):
                    intrinsics=d.inspection_camera.intrinsics, site=site,
                    robot=RobotModel(T_world_base=site.T_world_base), limits=limits,
                    q_park=run.bus.park_q, seed=run.recipe["seed"],
+                   settings=policy_settings(run.recipe),
                    contact_names=lambda leaf_id: allowed)
 
 

@@ -24,6 +24,8 @@ leaves:
   select: all
 inspect: false
 coverage_threshold: 0.5
+max_leaf_turn_deg: 55       # the largest leaf turn planned; set it lower for a brittle species
+                           # (croton breaks near 40°: 30 leaves it a margin for overshoot)
 retries:
   max_attempts: 2
   backoff_s: 0.05

@@ -26,6 +26,8 @@ leaves:
 inspect: true
 primitive: auto            # auto | lift | push | paper
 coverage_threshold: 0.6
+max_leaf_turn_deg: 55       # the largest leaf turn planned; set it lower for a brittle species
+                           # (croton breaks near 40°: 30 leaves it a margin for overshoot)
 retries:
   max_attempts: 3          # per state, device faults only
   backoff_s: 0.5           # first wait; multiplied by backoff_factor after each try

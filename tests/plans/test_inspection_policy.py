@@ -1,3 +1,4 @@
+import numpy as np
 import pytest
 from test_inspection_fixtures import (
     INTR,
@@ -299,3 +300,17 @@ def test_a_held_ring_pose_is_priced_for_the_leaf_turning_further_than_planned(st
     assert priced == pytest.approx(0.5 * (held + min(bare_o, bare) / bare_o * held_o), abs=0.03)
     assert held_coverage(bare, view, None, T_tcp) == pytest.approx(held, abs=0.03)
     assert priced < held - 0.05
+
+
+def test_no_leaf_turn_past_the_limit_is_planned(station_cfg, site, robot, limits, home):
+    # a brittle species' recipe lowers the limit (max_leaf_turn_deg): the 40° candidates go,
+    # and the chosen plan's turn, as pressed and as predicted resting on the tool, stays within
+    ctx = make_ctx(station_cfg, site, robot, limits, home)
+    lf = leaf_model(ctx.twin, 4)
+    assert {round(abs(np.degrees(c.beta))) for c, _ in candidates(ctx, lf, "auto")} == {20, 40}
+    low = make_ctx(station_cfg, site, robot, limits, home, max_beta_deg=30.0)
+    assert {round(abs(np.degrees(c.beta))) for c, _ in candidates(low, lf, "auto")} == {20}
+    ch = choose(low, 4, "auto")
+    assert not isinstance(ch, Skip), ch
+    assert abs(np.degrees(ch.params.beta)) <= 30.0 + 1e-9
+    assert ch.rest_turn is None or abs(np.degrees(ch.rest_turn)) <= 30.0 + 1e-6

@@ -24,6 +24,8 @@ BAD = [
     ("name: t\nmasking:\n  method: photoshop\n", "masking.method", 3, "expected one of"),
     ("name: t\ncoverage_threshold: 1.5\n", "coverage_threshold", 2, "out of range"),
     ("name: t\nprimitive: shove\n", "primitive", 2, "expected one of"),
+    ("name: t\nmax_leaf_turn_deg: 120\n", "max_leaf_turn_deg", 2, "out of range"),
+    ("name: t\nmax_leaf_turn_deg: 0\n", "max_leaf_turn_deg", 2, "out of range"),
     ("name: t\nretries:\n  max_attempts: -1\n", "retries.max_attempts", 3, "out of range"),
     ("name: t\nretries:\n  backoff_s: -0.5\n", "retries.backoff_s", 3, "out of range"),
     ("name: t\nretries:\n  on_fault: panic\n", "retries.on_fault", 3, "expected one of"),
@@ -57,6 +59,17 @@ def test_builtin_recipes_load_with_defaults_filled_in():
     ci = load_recipe("ci")
     assert ci["scan"]["stops"] < load_recipe("default")["scan"]["stops"]
     assert ci["inspect"] is False
+
+
+def test_the_recipes_leaf_turn_limit_defaults_to_the_policys():
+    from plans.inspection_policy import PolicySettings
+
+    assert DEFAULTS["max_leaf_turn_deg"] == PolicySettings().max_beta_deg
+    r = load_recipe(text="name: brittle\nmax_leaf_turn_deg: 30\n")
+    assert r["max_leaf_turn_deg"] == 30
+    from station.stages_pipeline import policy_settings
+
+    assert policy_settings(r).max_beta_deg == 30  # what the run's inspection plans under
 
 
 def test_defaults_fill_only_what_is_missing(tmp_path):
