@@ -521,9 +521,10 @@ class CoveragePrediction:
     untooled: LeafWithoutTool | None = None
     motion: LeafMotion | None = None
     notes: list[str] = field(default_factory=list)
-    # the same prediction for the leaf turned by another angle about the same hinge (masks on,
-    # no rest pass): what the closed loop fits to the image; None where it cannot be redone
-    repredict: Callable[[float], CoveragePrediction] | None = field(default=None, repr=False)
+    # the same prediction for the leaf turned by another angle about the same hinge, or about
+    # another point on the same axis (masks on, no rest pass): what the closed loop fits to the
+    # image; None where it cannot be redone
+    repredict: Callable[..., CoveragePrediction] | None = field(default=None, repr=False)
 
     def summary(self) -> dict:
         """JSON-ready figures (no masks)."""
@@ -695,8 +696,8 @@ def predict_coverage(twin, leaf_id: int, motion: LeafMotion | None, T_cam_plant,
         out.rest_coverage = r.coverage
         out.rest_leaf_mask, out.rest_visible_mask = r.leaf_mask, r.visible_mask
     if motion is not None:
-        def repredict(angle: float) -> CoveragePrediction:
-            m = LeafMotion(motion.hinge, motion.axis, angle)
+        def repredict(angle: float, hinge: np.ndarray | None = None) -> CoveragePrediction:
+            m = LeafMotion(motion.hinge if hinge is None else hinge, motion.axis, angle)
             return predict_coverage(twin, leaf_id, m, T_cam_plant, intrinsics, side,
                                     moved=moved, tool_parts_W=tool_parts_W, spacing=spacing,
                                     rest=False)

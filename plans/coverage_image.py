@@ -9,7 +9,9 @@ be the newly revealed side: the scene around the leaf stands still, so a neighbo
 that was already in view is not counted.  The tool the arm holds is in the after image too:
 the twin's tool (fitted to what changed) is no change of the leaf, and its colours are not the
 hidden side's.  The leaf's turn is fitted to the change, and the moved leaf's place with it (the
-twin's hinge is not the true one, so the leaf lands centimetres from the twin's).
+twin's hinge is not the true one, so the leaf lands centimetres from the twin's): first as
+an image shift of the moved leaf, then as the hinge moved in 3D and the leaf re-rendered about
+it, so the twin's occluders hide it where it lands.
 
 Pixels are classified by nearest neighbours in Lab colour among three classes — hidden side,
 the leaf's other side, everything else — then cleaned (opening, components that touch the
@@ -57,6 +59,16 @@ STILL_SHARE = 0.5  # below this share of its place at rest changed, and this fit
 # leaf did not move (see _left_rest)
 STILL_ERODE_PX = 4  # the inside of its place: the outline's pixels change with any shift
 TOOL_PX = 2  # and then widened by this much: its outline's anti-aliasing and the change blur
+REFIT_HINGE_STEPS_MM = (2, 1, 1)  # the hinge's place, refitted in 3D, by these steps
+# (turn and hinge lie on a ridge: 2 mm across the axis is 3° of turn, bench painted scenes)
+REFIT_PROBE_MM = 10  # the hinge moved this far to see how the leaf moves in the image with it
+REFIT_SPAN_DEG = 24.0  # and the turn refitted this far either side about the new hinge
+REFIT_HINGE_MAX = 0.03  # m: the refit's hinge offset bound (bench: the twin's hinge 10–27 mm off)
+REFIT_DEPTH_MM = 10  # the hinge's offset along the camera's depth costs the refit's score
+REFIT_DEPTH_WEIGHT = 0.01  # this much per (offset / REFIT_DEPTH_MM)², a tie-breaker
+REFIT_PLACE_MM = 8  # and its hinge this far either way, on the first turn scan
+REFIT_SHIFT_PX = 2  # the registration shift searched this far either way with the refit
+CACHE_SIZE = 24  # predictions (turn, hinge) the fit keeps while it searches (~40 MB each)
 
 
 @dataclass
@@ -178,16 +190,11 @@ def measure_coverage(image_rgb: np.ndarray, prediction: CoveragePrediction, *,
         if pred.repredict is not None and pred.motion is not None:
             novel = _novel_pixels(f_after, f_before, changed & _dilate(
                 pred.leaf_mask | rest, 2 * margin_px), rest, rest_vis, rng)  # the fit's roi
-            pred, fit_note, overlap, shift = _fit_turn(pred, changed, rest, margin_px,
-                                                       near_tool, novel)
+            pred, fit_note, still, shift = _fit_turn(pred, changed, rest, margin_px,
+                                                     near_tool, novel)
             notes.append(fit_note)
-            left = _left_rest(changed, pred.rest_leaf_mask if pred.rest_leaf_mask is not None
-                              else rest, near_tool)  # its place, moved by the fitted shift
-            if left < STILL_SHARE and overlap < STILL_SHARE:
-                return _at_rest(pred, rest_vis, notes + [
-                    f"the leaf is still where it was: {100 * left:.0f}% of its place at rest "
-                    f"changed and no turn of it fits the change (overlap {overlap:.2f}); it "
-                    f"slipped off the ring: the twin's coverage at rest"])
+            if still is not None:
+                return _at_rest(pred, rest_vis, notes + [still])
             rest = pred.rest_leaf_mask if pred.rest_leaf_mask is not None else pred.leaf_mask
             if pred.rest_visible_mask is not None:
                 rest_vis = pred.rest_visible_mask
@@ -352,15 +359,29 @@ def _moved_leaf_part(p: CoveragePrediction, dx: int = 0, dy: int = 0) -> np.ndar
     return _shift(u.leaf_mask, dx, dy) & ~(u.tool_depth < _shift(u.depth, dx, dy))
 
 
+def _hinge_plane(axis: np.ndarray) -> np.ndarray:
+    """Two unit directions across the hinge axis, the first as near the vertical as it gets:
+    moving the hinge by e across the axis moves the turned leaf by (I − R) e, along the axis it
+    changes nothing."""
+    a = np.asarray(axis, np.float64)
+    up = np.array([0.0, 0.0, 1.0]) - a * a[2]
+    if np.linalg.norm(up) < 0.3:
+        up = np.array([1.0, 0.0, 0.0]) - a * a[0]
+    b1 = up / np.linalg.norm(up)
+    return np.stack([b1, np.cross(a, b1)])
+
+
 def _fit_turn(pred: CoveragePrediction, changed: np.ndarray, rest: np.ndarray,
               margin_px: int, near_tool: np.ndarray, novel: np.ndarray | None = None
-              ) -> tuple[CoveragePrediction, str, float, tuple[int, int]]:
+              ) -> tuple[CoveragePrediction, str, str | None, tuple[int, int]]:
     """The prediction re-made at the turn angle, moved by the image shift (registration
     error) and its moved leaf by a further shift (hinge error), whose change (leaf and pushed
     neighbours, moved and uncovered) best covers what changed in the image: scans of the
     angle about the planned one, of the shift, then of the hinge shift, then refined, then the
-    shift again with the moved leaf held where it landed.  Returns the fitted prediction, a
-    note, the change's overlap and the shift.
+    shift again with the moved leaf held where it landed; where the leaf moved, the moved
+    leaf's shift is then turned into a hinge moved in 3D and the turn refitted about it
+    (:func:`_refit_about_hinge`).  Returns the fitted prediction, a note, the still-leaf note
+    (None where the leaf moved) and the shift.
 
     The change alone cannot tell a leaf passing edge-on from one turned past it (bench,
     alocasia leaf 100: a 55° turn fitted as 24°, change overlap 0.75 there and 0.65 at 55°,
@@ -379,24 +400,33 @@ def _fit_turn(pred: CoveragePrediction, changed: np.ndarray, rest: np.ndarray,
     a0 = float(pred.motion.angle)
     roi = _dilate(pred.leaf_mask | rest, 2 * margin_px)
     obs = changed & roi
-    cache: dict[float, CoveragePrediction] = {round(a0, 5): pred}
+    plane = _hinge_plane(pred.motion.axis)
+    hinge0 = np.asarray(pred.motion.hinge, np.float64)
+    first = (round(a0, 5), (0, 0))
+    cache: dict = {first: pred}  # (angle, hinge offset in mm across the axis) → prediction
 
-    def at(a: float) -> CoveragePrediction:
-        a = round(a, 5)
-        if a not in cache:  # the leaf at rest is the same whatever the turn
-            cache[a] = dataclasses.replace(pred.repredict(a), rest_leaf_mask=pred.rest_leaf_mask,
-                                           rest_visible_mask=pred.rest_visible_mask,
-                                           rest_coverage=pred.rest_coverage)
-        return cache[a]
+    def at(a: float, e: tuple[int, int] = (0, 0)) -> CoveragePrediction:
+        key = (round(a, 5), e)
+        if key not in cache:  # the leaf at rest is the same whatever the turn
+            if len(cache) > CACHE_SIZE:  # a 1280×720 prediction holds ~40 MB
+                del cache[next(k for k in cache if k != first)]
+            p = pred.repredict(a) if e == (0, 0) else pred.repredict(
+                a, hinge=hinge0 + 1e-3 * (np.asarray(e, np.float64) @ plane))
+            cache[key] = dataclasses.replace(p, rest_leaf_mask=pred.rest_leaf_mask,
+                                             rest_visible_mask=pred.rest_visible_mask,
+                                             rest_coverage=pred.rest_coverage)
+        return cache[key]
 
     new = None if novel is None else novel & roi & ~near_tool
     n_new = 0 if novel is None else int(new.sum())
     n_plan = int((_moved_hidden_part(pred) & roi & ~near_tool).sum())
     colour = n_new >= max(MIN_SAMPLES, COLOUR_MIN_SHARE * n_plan)
 
-    def parts(a: float, dx: int, dy: int, hx: int = 0, hy: int = 0) -> tuple[float, float]:
-        """How well the change, and the new colours, are covered at this turn and shifts."""
-        p = at(a)
+    def parts(a: float, dx: int, dy: int, hx: int = 0, hy: int = 0,
+              e: tuple[int, int] = (0, 0)) -> tuple[float, float]:
+        """How well the change, and the new colours, are covered at this turn, shifts and
+        hinge."""
+        p = at(a, e)
         leaf = None
         if p.change_mask is None:
             m = _shift(p.leaf_mask | rest, dx, dy)
@@ -412,8 +442,9 @@ def _fit_turn(pred: CoveragePrediction, changed: np.ndarray, rest: np.ndarray,
         count = min(n_h, n_new) / max(n_h, n_new, 1)
         return change, count + float((h & new).sum() / max((h | new).sum(), 1))
 
-    def score(a: float, dx: int, dy: int, hx: int = 0, hy: int = 0) -> float:
-        change, col = parts(a, dx, dy, hx, hy)
+    def score(a: float, dx: int, dy: int, hx: int = 0, hy: int = 0,
+              e: tuple[int, int] = (0, 0)) -> float:
+        change, col = parts(a, dx, dy, hx, hy, e)
         return change + COLOUR_WEIGHT * col
 
     span = max(np.radians(FIT_SPAN_DEG), 0.5 * abs(a0))
@@ -469,13 +500,129 @@ def _fit_turn(pred: CoveragePrediction, changed: np.ndarray, rest: np.ndarray,
                 break
         hx, hy = tx - dx, ty - dy
     sc = score(best, dx, dy, hx, hy)
-    overlap = parts(best, dx, dy, hx, hy)[0]  # the still-leaf test reads the change's alone
+    overlap = parts(best, dx, dy, hx, hy)[0]
+    moved = f"the moved leaf ({hx}, {hy}) px more"
+    fitted = _shifted(at(best), dx, dy)
+    left = _left_rest(changed, fitted.rest_leaf_mask if fitted.rest_leaf_mask is not None
+                      else _shift(rest, dx, dy), near_tool)  # its place, by the fitted shift
+    still = left < STILL_SHARE and overlap < STILL_SHARE
+    e = (0, 0)
+    if (hx, hy) != (0, 0) and not still:
+        # the image shift stands in for a hinge elsewhere, but it moves the leaf with what hid
+        # it where the twin put it and hides nothing where it lands: about the twin's hinge
+        # (18–27 mm above the true one, bench pepper-3) the twin's leaf at the true turn showed
+        # half the pixels the real one does (311 of 660, 683 of 1288), the fit turned it 5–7°
+        # too far to cover them and took the area per pixel from that pose.  So the shift is
+        # turned into the hinge's place and the turn refitted about it, rendered (the twin's
+        # occluders hide the leaf where it lands), kept where it fits at least as well.  (After
+        # the still-leaf test: the refit's registration shift is its own, and a still leaf's
+        # place must not move with it.)
+        e3, a3, sc3, d3 = _refit_about_hinge(at, score, best, a0, dx, dy, (hx, hy))
+        if e3 is not None and sc3 >= sc:
+            e, best, sc, hx, hy = e3, a3, sc3, 0, 0
+            dx, dy = d3
+            moved = f"the hinge moved ({e[0]}, {e[1]}) mm across its axis"
     note = (f"leaf turn fitted to the image: {np.degrees(best):.1f}° (planned "
-            f"{np.degrees(a0):.1f}°), shift ({dx}, {dy}) px, the moved leaf ({hx}, {hy}) px "
-            f"more, score {sc:.2f}" + (f" (with {n_new} px of new colours)" if colour else
-                                        f" (by the change alone: {n_new} px of new colours, "
-                                        f"{n_plan} of the hidden side planned)"))
-    return _shifted_leaf(_shifted(at(best), dx, dy), hx, hy), note, overlap, (dx, dy)
+            f"{np.degrees(a0):.1f}°), shift ({dx}, {dy}) px, {moved}, score {sc:.2f}"
+            + (f" (with {n_new} px of new colours)" if colour else
+               f" (by the change alone: {n_new} px of new colours, {n_plan} of the hidden side "
+               f"planned)"))
+    still_note = None if not still else (
+        f"the leaf is still where it was: {100 * left:.0f}% of its place at rest changed and "
+        f"no turn of it fits the change (overlap {overlap:.2f}); it slipped off the ring: the "
+        f"twin's coverage at rest")
+    return _shifted_leaf(_shifted(at(best, e), dx, dy), hx, hy), note, still_note, (dx, dy)
+
+
+def _leaf_centre_px(p: CoveragePrediction) -> np.ndarray | None:
+    """Where the moved leaf is in the image (as the twin renders it, the tool aside)."""
+    m = p.untooled.leaf_mask if p.untooled is not None else p.leaf_mask
+    ys, xs = np.nonzero(m)
+    return None if len(xs) < MIN_SAMPLES else np.array([xs.mean(), ys.mean()])
+
+
+def _refit_about_hinge(at, score, a: float, a_plan: float, dx: int, dy: int,
+                       h_px: tuple[int, int]):
+    """The turn and the hinge offset (mm, across the axis, within REFIT_HINGE_MAX) that fit
+    the image best, starting from the offset that moves the leaf turned by ``a`` by ``h_px``
+    in the image (from how far REFIT_PROBE_MM each way moves it): turns about ``a`` and the
+    planned ``a_plan``, each scored with the hinge that puts the leaf where the image shows it,
+    then the hinge, narrowing.  Returns (offset, turn, score, registration shift), or Nones
+    where the twin's leaf does not move with its hinge in the image.
+
+    Same-image comparison on the eight-preset bench (the committed measurement driving the
+    loop, 45 readings): mean abs(measured − true) 0.0656 → 0.0608, 9 better, 4 worse; on the
+    18 readings it refitted, the fitted turn's error 4.7° → 2.9° on average."""
+    c0 = _leaf_centre_px(at(a))
+    none = None, None, None, None
+    if c0 is None:
+        return none
+    J = []
+    for q in ((REFIT_PROBE_MM, 0), (0, REFIT_PROBE_MM)):
+        c = _leaf_centre_px(at(a, q))
+        if c is None:
+            return none
+        J.append((c - c0) / REFIT_PROBE_MM)
+    J = np.array(J).T  # px per mm
+    if not np.abs(J).max() > 0:
+        return none
+    # the offset along which the leaf moves least in the image is the camera's depth: turning
+    # the leaf further about a hinge moved toward the camera draws it the same (painted 2 cm
+    # hinge scene: 140° at the true hinge and 161° with it 11 mm nearer score 1.406 and 1.405;
+    # coverage 0.65 and 0.54), so the image cannot place it: the start leaves it at the twin's
+    # (the pseudo-inverse drops it where it moves the leaf under a tenth as much), and the
+    # refit's score charges for it, a tie-breaker, so it moves only where the score clearly
+    # wants it
+    Jinv = np.linalg.pinv(J, rcond=0.1)
+    weak = np.linalg.svd(J)[2][-1]
+    e_max = 1e3 * REFIT_HINGE_MAX
+    target = c0 + np.asarray(h_px, np.float64)  # where the image-shift fit put the leaf
+
+    def prior(q: tuple[int, int]) -> float:
+        return REFIT_DEPTH_WEIGHT * float(np.asarray(q, np.float64) @ weak / REFIT_DEPTH_MM) ** 2
+
+    def clip(q: np.ndarray) -> tuple[int, int]:
+        n = float(np.linalg.norm(q))
+        q = q * (e_max / n) if n > e_max else q
+        return int(round(q[0])), int(round(q[1]))
+
+    d = (dx, dy)
+    r = 2 * REFIT_SHIFT_PX  # the first turn scan's, then REFIT_SHIFT_PX
+
+    def best_shift(b: float, q: tuple[int, int]) -> tuple[float, tuple[int, int]]:
+        """The score at turn b and hinge q with the registration shift near the current one
+        (its error is partly the hinge's, taken by the image-shift fit: cheap, no render)."""
+        return max((score(b, d[0] + u, d[1] + v, e=q) - prior(q), (d[0] + u, d[1] + v))
+                   for u in (-r, 0, r) for v in (-r, 0, r))
+
+    def placed(b: float, q: tuple[int, int]) -> tuple[int, int]:
+        """The hinge near q that puts the leaf turned by b where the image-shift fit saw it:
+        turn and hinge are coupled (a turn moves the leaf in the image, the hinge moves it
+        back), so each turn is scored with its own hinge."""
+        c = _leaf_centre_px(at(b, q))
+        return q if c is None else clip(np.asarray(q, np.float64) + Jinv @ (target - c))
+
+    e = clip(Jinv @ np.asarray(h_px, np.float64))
+    # the first turns about the planned one too: the image-shift fit's turn took the hinge's
+    # error (painted 2 cm hinge scene: 177° for 140°)
+    span = np.radians(REFIT_SPAN_DEG)
+    turns = np.r_[a + np.linspace(-span, span, 9), a_plan + np.linspace(-span, span, 9)]
+    strong = np.linalg.svd(J)[2][0] * REFIT_PLACE_MM
+    sc = -np.inf
+    for k, st in enumerate(REFIT_HINGE_STEPS_MM):  # turn (each with its hinge), then the hinge
+        # (the first time each turn's hinge also a step either way along the image's strong
+        # direction: where the tool hides the leaf the image-shift fit's place is off, painted
+        # tool scene: 13 px where the leaf moved 30)
+        steps = (0,) if k else (-2, -1, 0, 1, 2)
+        sc, d, a, e = max((*best_shift(b, q), b, q) for b in turns for p in [placed(b, e)]
+                          for q in dict.fromkeys(clip(p + j * strong) for j in steps))
+        r = REFIT_SHIFT_PX
+        turns = a + np.linspace(-span / 2, span / 2, 5)
+        span /= 2
+        sc, d, e = max((*best_shift(a, q), q) for q in
+                       [(e[0] + u, e[1] + v) for u in (-st, 0, st) for v in (-st, 0, st)]
+                       if np.hypot(*q) <= e_max)
+    return e, a, sc, d
 
 
 def _at_rest(pred: CoveragePrediction, rest_vis: np.ndarray, notes: list[str]

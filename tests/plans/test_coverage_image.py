@@ -189,9 +189,12 @@ def test_the_moved_leaf_is_found_when_it_turned_about_another_hinge(scene):
 
 
 def test_the_hidden_sides_colours_fit_the_turn_the_change_alone_does_not(scene, monkeypatch):
-    # about a hinge 2 cm off the twin's, the change alone fits 177° for a 145° turn (the
-    # leaf edge-on past the camera covers what changed about as well); the count of new
-    # colours matches the twin's hidden side near the true turn
+    # about a hinge 2 cm off the twin's, the image-shift fit by the change alone fits 177° for
+    # a 145° turn (the leaf edge-on past the camera covers what changed about as well); the
+    # count of new colours matches the twin's hidden side near the true turn.  The refit about
+    # a hinge moved in 3D lands near it either way, within the depth ridge: a hinge nearer the
+    # camera and a larger turn draw the leaf alike (the 2 cm scene scores 1.400 at the truth,
+    # 1.393 3° and 2 mm along it)
     import plans.coverage_image as ci
 
     tw, lf = scene
@@ -203,11 +206,19 @@ def test_the_hidden_sides_colours_fit_the_turn_the_change_alone_does_not(scene, 
     rng = np.random.default_rng(2)
     after, before = paint(real, rng), paint(real, rng, at_rest=True)
     got = measure_coverage(after, pred, image_before=before)
-    assert np.degrees(got.fitted_angle) == pytest.approx(145, abs=8)
+    assert np.degrees(got.fitted_angle) == pytest.approx(145, abs=10)
     assert got.coverage == pytest.approx(real.coverage, abs=0.05)
+    assert "the hinge moved" in " ".join(got.notes)
+    weight = ci.COLOUR_WEIGHT
     monkeypatch.setattr(ci, "COLOUR_WEIGHT", 0.0)
     alone = measure_coverage(after, pred, image_before=before)
-    assert np.degrees(alone.fitted_angle) > 165
+    assert np.degrees(alone.fitted_angle) == pytest.approx(145, abs=10)
+    monkeypatch.setattr(ci, "_refit_about_hinge", lambda *a: (None,) * 4)  # the image shift's
+    flat = measure_coverage(after, pred, image_before=before)
+    assert np.degrees(flat.fitted_angle) > 165
+    monkeypatch.setattr(ci, "COLOUR_WEIGHT", weight)
+    colour = measure_coverage(after, pred, image_before=before)
+    assert np.degrees(colour.fitted_angle) == pytest.approx(145, abs=8)
 
 
 def test_pixels_off_the_twins_leaf_take_its_typical_area_not_its_outlines(scene):
