@@ -574,7 +574,8 @@ def _refit_about_hinge(at, score, a: float, a_plan: float, dx: int, dy: int,
     # refit's score charges for it, a tie-breaker, so it moves only where the score clearly
     # wants it
     Jinv = np.linalg.pinv(J, rcond=0.1)
-    weak = np.linalg.svd(J)[2][-1]
+    directions = np.linalg.svd(J)[2]  # in offset space: the image's strongest, then weakest
+    weak = directions[-1]
     e_max = 1e3 * REFIT_HINGE_MAX
     target = c0 + np.asarray(h_px, np.float64)  # where the image-shift fit put the leaf
 
@@ -607,7 +608,7 @@ def _refit_about_hinge(at, score, a: float, a_plan: float, dx: int, dy: int,
     # error (painted 2 cm hinge scene: 177° for 140°)
     span = np.radians(REFIT_SPAN_DEG)
     turns = np.r_[a + np.linspace(-span, span, 9), a_plan + np.linspace(-span, span, 9)]
-    strong = np.linalg.svd(J)[2][0] * REFIT_PLACE_MM
+    strong = directions[0] * REFIT_PLACE_MM
     sc = -np.inf
     for k, st in enumerate(REFIT_HINGE_STEPS_MM):  # turn (each with its hinge), then the hinge
         # (the first time each turn's hinge also a step either way along the image's strong
