@@ -24,8 +24,9 @@ leaves:
   select: all
 inspect: false
 coverage_threshold: 0.5
-max_leaf_turn_deg: 55       # the largest leaf turn planned; set it lower for a brittle species
-                           # (croton breaks near 40°: 30 leaves it a margin for overshoot)
+max_leaf_turn_deg: 55       # the largest leaf turn planned; lower for a brittle species (croton
+                           # breaks near 40°), with a margin: a pushed leaf has turned up to 20°
+                           # past its plan (bench: croton leaf 102, −54° planned, −75°)
 retries:
   max_attempts: 2
   backoff_s: 0.05
